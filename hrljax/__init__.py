@@ -1,0 +1,7 @@
+"""hrljax: hierarchical reinforcement learning as block diagrams, compiled to one JAX program."""
+from hrljax.compile import CompiledDiagram, compile_diagram
+from hrljax.diagram import Diagram
+from hrljax.run import RunMetrics, Runner, experiment_keys
+
+__version__ = "0.1.0"
+__all__ = ["CompiledDiagram", "Diagram", "RunMetrics", "Runner", "compile_diagram", "experiment_keys"]

@@ -1,0 +1,221 @@
+"""The control block: a learner inside the diagram (spec §3.10).
+
+Per own episode the block records transitions ``(s, a, r, s', absorbing, last)`` of its own
+state ``s`` (its concatenated inputs), fits its learner every ``n_episodes_per_fit`` own episodes
+or every ``n_steps_per_fit`` transitions (equality tests), and raises its alarm on the cycle its
+own episode ends. One call, when accepted (any alarm, or env last):
+
+1. ``s = concat(inputs)``; ``ep_step += 1``.
+2. If the previous own episode ended (``need_reset``): if not env-last, start a new own episode
+   (``episode_start``, draw ``a``, no sample recorded); at env-last do nothing.
+3. Otherwise: ``local_last = termination(s) or ep_step >= horizon``; append
+   ``(s_pending, a_pending, r, s, absorbing or term, last or local_last)``; count an episode if
+   ``local_last or last``; **fit if due**; unless env-last draw the next action — even when
+   ``local_last`` (the *orphan* action, executed next cycle but never recorded); ``alarm =
+   local_last``.
+
+The fit is a separate phase (``due`` / ``fit`` / ``act``) so that the compiler can pay it only
+when an experiment is due, batched over experiments, still before the next action is drawn.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+from hrljax.blocks.base import Block, flat_inputs, input_size, select_tree
+from hrljax.learners.base import Dataset, EpisodeTable, Learner, StepBuffer
+
+
+class ControlCore(NamedTuple):
+    learner: object
+    s_pending: jax.Array
+    a_pending: jax.Array
+    ep_step: jax.Array
+    ep_count: jax.Array
+    n_rows: jax.Array
+    need_reset: jax.Array
+    ep_return: jax.Array
+    ep_discount: jax.Array
+    recorded: jax.Array  # this cycle recorded a transition (phase flag for act)
+    restart: jax.Array  # this cycle starts a new own episode (phase flag for act)
+    due: jax.Array
+    n_fits: jax.Array
+
+
+class ControlState(NamedTuple):
+    output: jax.Array
+    alarm: jax.Array
+    core: ControlCore
+    data: tuple  # (StepBuffer, EpisodeTable); masked by the block itself, one row per cycle
+
+
+class ControlBlockError(ValueError):
+    """A control block was configured with invalid settings."""
+
+
+def _check_settings(name, horizon, n_episodes_per_fit, n_steps_per_fit, learner):
+    if (n_episodes_per_fit is None) == (n_steps_per_fit is None):
+        raise ControlBlockError(
+            f"control block {name!r}: give exactly one of n_episodes_per_fit / n_steps_per_fit "
+            f"(got n_episodes_per_fit={n_episodes_per_fit}, n_steps_per_fit={n_steps_per_fit})")
+    for label, value in (("n_episodes_per_fit", n_episodes_per_fit), ("n_steps_per_fit", n_steps_per_fit),
+                         ("horizon", horizon)):
+        if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value <= 0):
+            raise ControlBlockError(f"control block {name!r}: {label} must be a positive integer, got {value!r}")
+    if not isinstance(learner, Learner):
+        raise ControlBlockError(f"control block {name!r}: learner must be an hrljax Learner, got {type(learner).__name__}")
+
+
+def control_block(
+    name: str,
+    learner: Learner,
+    horizon: int,
+    n_episodes_per_fit: Optional[int] = None,
+    n_steps_per_fit: Optional[int] = None,
+    termination: Optional[Callable[[jax.Array], jax.Array]] = None,
+    action_dtype=jnp.float32,
+) -> Block:
+    """A control block running ``learner`` with its own ``horizon`` and termination condition.
+
+    Its dataset is a fixed-capacity buffer: ``n_steps_per_fit`` rows, or
+    ``n_episodes_per_fit * horizon`` rows (none at all if the learner does not read steps), plus
+    one row per own episode (discounted return with the learner's gamma and
+    ``learner.episode_info``).
+    """
+    _check_settings(name, horizon, n_episodes_per_fit, n_steps_per_fit, learner)
+    by_steps = n_steps_per_fit is not None
+    step_capacity = (n_steps_per_fit if by_steps else n_episodes_per_fit * horizon) if learner.needs_steps else 0
+    episode_capacity = n_steps_per_fit if by_steps else n_episodes_per_fit
+    gamma = learner.gamma
+
+    def init(key, input_specs):
+        ds = input_size(input_specs)
+        lstate = learner.init(key)
+        a_spec = jax.eval_shape(learner.act, lstate, jax.ShapeDtypeStruct((ds,), jnp.float32), key)
+        info_spec = jax.eval_shape(learner.episode_info, lstate)
+        a0 = jnp.zeros(a_spec.shape, a_spec.dtype)
+        steps = StepBuffer(
+            s=jnp.zeros((step_capacity, ds), jnp.float32),
+            a=jnp.zeros((step_capacity,) + a_spec.shape, a_spec.dtype),
+            r=jnp.zeros((step_capacity,), jnp.float32),
+            s_next=jnp.zeros((step_capacity, ds), jnp.float32),
+            absorbing=jnp.zeros((step_capacity,), bool),
+            last=jnp.zeros((step_capacity,), bool),
+        )
+        episodes = EpisodeTable(
+            J=jnp.zeros((episode_capacity,), jnp.float32),
+            info=jax.tree_util.tree_map(lambda x: jnp.zeros((episode_capacity,) + x.shape, x.dtype), info_spec),
+        )
+        i0, f0, b0 = jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), jnp.zeros((), bool)
+        core = ControlCore(lstate, jnp.zeros((ds,), jnp.float32), a0, i0, i0, i0, b0, f0, f0 + 1.0, b0, b0, b0, i0)
+        return ControlState(a0, b0, core, (steps, episodes))
+
+    def begin_run(state):
+        c = state.core
+        i0, b0 = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
+        core = c._replace(ep_step=i0, ep_count=i0, n_rows=i0, need_reset=b0, due=b0, recorded=b0, restart=b0,
+                          ep_return=jnp.zeros((), jnp.float32), ep_discount=jnp.ones((), jnp.float32))
+        return state._replace(output=jnp.zeros_like(state.output), alarm=b0, core=core)
+
+    def _start_episode(core, s, key):
+        k_start, k_act = jax.random.split(key)
+        lstate = learner.episode_start(core.learner, k_start)
+        a = learner.act(lstate, s, k_act).astype(core.a_pending.dtype)
+        return core._replace(learner=lstate, s_pending=s, a_pending=a, ep_step=jnp.zeros((), jnp.int32),
+                             need_reset=jnp.zeros((), bool), ep_return=jnp.zeros((), jnp.float32),
+                             ep_discount=jnp.ones((), jnp.float32)), a
+
+    def reset(state, inputs, ctx):
+        core, a = _start_episode(state.core, flat_inputs(inputs), ctx.key)
+        core = core._replace(recorded=jnp.zeros((), bool), restart=jnp.zeros((), bool), due=jnp.zeros((), bool))
+        return state._replace(output=a, alarm=jnp.zeros((), bool), core=core)
+
+    def step(state, inputs, ctx):
+        """Record phase: everything up to (not including) the fit."""
+        c = state.core
+        accept = ctx.accept
+        s = flat_inputs(inputs)
+        ep_step = c.ep_step + 1
+        recorded = accept & ~c.need_reset
+        restart = accept & c.need_reset & ~ctx.last
+        term = termination(s).astype(bool) if termination is not None else jnp.zeros((), bool)
+        local_last = term | (ep_step >= horizon)
+        ep_end = local_last | ctx.last
+        ret = c.ep_return + c.ep_discount * ctx.reward
+        n_rows, ep_count = c.n_rows, c.ep_count
+        steps, episodes = state.data
+        if ctx.learn:  # data is only ever read by a fit, and evaluation runs never fit
+            if step_capacity:
+                row = StepBuffer(c.s_pending, c.a_pending, ctx.reward, s,
+                                 ctx.absorbing | term, ctx.last | local_last)
+                at = jnp.where(recorded, n_rows, step_capacity)  # out of range -> dropped
+                steps = jax.tree_util.tree_map(lambda buf, x: buf.at[at].set(x, mode="drop"), steps, row)
+            at = jnp.where(recorded & ep_end, ep_count, episode_capacity)
+            info = learner.episode_info(c.learner)
+            episodes = EpisodeTable(
+                J=episodes.J.at[at].set(ret, mode="drop"),
+                info=jax.tree_util.tree_map(lambda buf, x: buf.at[at].set(x, mode="drop"), episodes.info, info),
+            )
+        n_rows = jnp.where(recorded, n_rows + 1, n_rows)
+        ep_count = jnp.where(recorded & ep_end, ep_count + 1, ep_count)
+        if ctx.learn:
+            due = recorded & ((n_rows == n_steps_per_fit) if by_steps else (ep_count == n_episodes_per_fit))
+        else:
+            due = jnp.zeros((), bool)
+        new_core = c._replace(
+            ep_step=jnp.where(accept, ep_step, c.ep_step),
+            n_rows=n_rows,
+            ep_count=ep_count,
+            need_reset=jnp.where(recorded, local_last, c.need_reset),
+            ep_return=jnp.where(recorded, jnp.where(ep_end, 0.0, ret), c.ep_return),
+            ep_discount=jnp.where(recorded, jnp.where(ep_end, 1.0, c.ep_discount * gamma), c.ep_discount),
+            s_pending=jnp.where(recorded, s, c.s_pending),
+            recorded=recorded,
+            restart=restart,
+            due=due,
+        )
+        alarm = jnp.where(recorded, local_last, jnp.where(restart, False, state.alarm))
+        return ControlState(state.output, alarm, new_core, (steps, episodes))
+
+    def due_fn(state):
+        return state.core.due
+
+    def fit(state):
+        c = state.core
+        steps, episodes = state.data
+        dataset = Dataset(steps, c.n_rows, episodes, c.ep_count)
+        lstate = learner.fit(c.learner, dataset)
+        core = c._replace(learner=lstate, n_rows=jnp.zeros((), jnp.int32), ep_count=jnp.zeros((), jnp.int32),
+                          due=jnp.zeros((), bool), n_fits=c.n_fits + 1)
+        return state._replace(core=core)
+
+    def act(state, inputs, ctx):
+        """Act phase: start a new own episode, or draw the next action (orphan included)."""
+        c = state.core
+        s = flat_inputs(inputs)
+        started, a_start = _start_episode(c, s, ctx.key)
+        k_act = jax.random.split(ctx.key)[1]
+        a_next = learner.act(c.learner, s, k_act).astype(c.a_pending.dtype)
+        draw = c.recorded & ~ctx.last
+        core = select_tree(c.restart, started, c)
+        a = jnp.where(c.restart, a_start, a_next)
+        take = draw | c.restart
+        core = core._replace(a_pending=jnp.where(take, a, core.a_pending))
+        return state._replace(output=jnp.where(take, a, state.output), core=core)
+
+    return Block(
+        name=name,
+        kind="control",
+        init=init,
+        begin_run=begin_run,
+        reset=reset,
+        step=step,
+        learns=True,
+        due=due_fn,
+        fit=fit,
+        act=act,
+        params=(f"{learner.name}, H={horizon}, "
+                + (f"fit/{n_steps_per_fit} steps" if by_steps else f"fit/{n_episodes_per_fit} eps")),
+    )

@@ -1,0 +1,84 @@
+"""Parameter distributions p(theta | rho) over flat parameter vectors, for BBO (spec §9.4).
+
+A :class:`Distribution` is ``init() -> rho``, ``sample(rho, key) -> theta``,
+``log_prob(rho, theta) -> scalar`` (differentiable in rho, used by PGPE) and
+``mle(thetas, weights=None, mask=None) -> rho`` (used by RWR / REPS).
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+
+class Distribution(NamedTuple):
+    """A parametric distribution over flat float32 vectors theta ``[n]``."""
+
+    init: Callable[[], object]
+    sample: Callable[[object, Array], Array]
+    log_prob: Callable[[object, Array], Array]
+    mle: Callable[..., object]
+
+
+class DiagGaussianRho(NamedTuple):
+    """rho = (mu, std) of :func:`diag_gaussian_distribution` (std direct, may go negative)."""
+
+    mu: Array  # [n]
+    std: Array  # [n]
+
+
+def diag_gaussian_distribution(mu, std) -> Distribution:
+    """theta ~ N(mu, diag(std^2)), rho = DiagGaussianRho(mu, std) (spec §9.4).
+
+      log p(theta|rho) = -1/2 sum_k [(theta_k - mu_k)^2/std_k^2 + log std_k^2 + log 2 pi]
+      d/dmu log p = (theta - mu)/std^2;   d/dstd log p = (theta - mu)^2/std^3 - 1/std
+
+    ``mle(thetas [N, n], weights [N] | None, mask [N] | None)``:
+      weighted:   mu' = sum_i d_i theta_i / sum d;  std'^2 = sum_i d_i (theta_i - mu')^2 / Z,
+                  Z = sum d - sum d^2 / sum d  (unbiased weighted variance; NaN when a single
+                  weight carries everything, as in M-2018);
+      unweighted (weights None): sample mean and biased std over the valid rows.
+    Rows with ``mask = False`` (or zero weight) are ignored; invalid rows may hold garbage.
+
+    Args:
+      mu: initial mean ``[n]``.
+      std: initial std ``[n]`` (a scalar is broadcast).
+    """
+    mu0 = jnp.asarray(mu, jnp.float32).reshape(-1)
+    std0 = jnp.broadcast_to(jnp.asarray(std, jnp.float32), mu0.shape)
+    n = mu0.shape[0]
+
+    def init() -> DiagGaussianRho:
+        return DiagGaussianRho(mu0, std0)
+
+    def sample(rho: DiagGaussianRho, key: Array) -> Array:
+        return rho.mu + rho.std * jax.random.normal(key, (n,), jnp.float32)
+
+    def log_prob(rho: DiagGaussianRho, theta: Array) -> Array:
+        var = jnp.square(rho.std)
+        return -0.5 * jnp.sum(
+            jnp.square(theta - rho.mu) / var + jnp.log(var) + math.log(2.0 * math.pi))
+
+    def mle(thetas: Array, weights: Optional[Array] = None,
+            mask: Optional[Array] = None) -> DiagGaussianRho:
+        thetas = jnp.asarray(thetas, jnp.float32)
+        valid = jnp.ones(thetas.shape[:1], bool) if mask is None else jnp.asarray(mask, bool)
+        thetas = jnp.where(valid[:, None], thetas, 0.0)
+        if weights is None:
+            d = valid.astype(jnp.float32)
+            sd = jnp.sum(d)
+            mu_new = jnp.sum(d[:, None] * thetas, axis=0) / sd
+            var = jnp.sum(d[:, None] * jnp.square(thetas - mu_new), axis=0) / sd
+        else:
+            d = jnp.where(valid, jnp.asarray(weights, jnp.float32), 0.0)
+            sd = jnp.sum(d)
+            mu_new = jnp.sum(d[:, None] * thetas, axis=0) / sd
+            z = sd - jnp.sum(jnp.square(d)) / sd
+            var = jnp.sum(d[:, None] * jnp.square(thetas - mu_new), axis=0) / z
+        return DiagGaussianRho(mu_new, jnp.sqrt(var))
+
+    return Distribution(init=init, sample=sample, log_prob=log_prob, mle=mle)

@@ -1,0 +1,5 @@
+"""Functional environments (gymnax style, one experiment, no auto-reset)."""
+from hrljax.envs.base import Environment
+from hrljax.envs.ship_steering import ShipState, ShipSteeringParams, ship_steering, wrap_angle
+
+__all__ = ["Environment", "ShipState", "ShipSteeringParams", "ship_steering", "wrap_angle"]

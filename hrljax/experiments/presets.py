@@ -1,0 +1,31 @@
+"""Presets: the thesis-era options versus the corrected maths (spec §7, §13).
+
+``THESIS`` reproduces the code that produced the thesis figures (T-code + mushroom 2018): the
+reversed-discount reward accumulator, a high-level gamma of 0.99, the aliased GPOMDP estimator
+and the nautical heading convention. ``CORRECTED`` keeps the same experiment but uses the
+forward-discounted accumulator with a high-level gamma of 1 (so the high-level return equals the
+env's discounted return) and the textbook GPOMDP estimator.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class Preset(NamedTuple):
+    name: str
+    reward_formula: str  # "thesis" | "discounted"  (reward accumulator, spec §3.6)
+    high_gamma: float  # the high-level learner's gamma
+    gpomdp_aliasing: bool  # M-2018 GPOMDP score aliasing (spec §10.1)
+    convention: str  # env heading convention, "nautical" | "robotics"
+
+
+THESIS = Preset("thesis", reward_formula="thesis", high_gamma=0.99, gpomdp_aliasing=True, convention="nautical")
+CORRECTED = Preset("corrected", reward_formula="discounted", high_gamma=1.0, gpomdp_aliasing=False,
+                   convention="nautical")
+PRESETS = {p.name: p for p in (THESIS, CORRECTED)}
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]

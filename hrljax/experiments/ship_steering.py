@@ -1,0 +1,129 @@
+"""The thesis's ship-steering agents as diagrams (spec §11.2, §11.3).
+
+Hierarchical agents (thesis Fig. 5.3 / 5.4): a high-level control block ``high`` chooses a
+reference point ``p = (x_ref, y_ref)`` from the state; ``f1`` turns it into the angle error
+``dtheta``; ``f2 = cos(dtheta)`` rewards the low-level control block ``low``, which steers with
+``a = -|K_P| dtheta`` (H-PGPE), ``a = -(|K_P| dtheta + |K_I| EA)`` (H-PI, with the error
+accumulator ``ea``) or a Gaussian ``a ~ N(w dtheta, sigma^2)`` (H-GPOMDP). The reward accumulator
+``acc`` sums the env reward while the high level sleeps; both it and ``high`` wake on ``low``'s
+alarm (the end of a low-level episode).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from hrljax.blocks.accumulators import error_accumulator, reward_accumulator
+from hrljax.blocks.control import control_block
+from hrljax.blocks.function import function_block
+from hrljax.diagram import Diagram
+from hrljax.distributions import diag_gaussian_distribution
+from hrljax.envs import Environment, ship_steering
+from hrljax.envs.ship_steering import wrap_angle
+from hrljax.experiments.presets import Preset, THESIS, get_preset
+from hrljax.features import constant, identity
+from hrljax.learners import adaptive_step, gpomdp, pgpe
+from hrljax.policies import abs_linear, diag_gaussian
+
+HIERARCHICAL = ("h-pgpe", "h-pi", "h-gpomdp")
+DOMAINS = ("small", "regular")
+LOW_GAMMA = 0.99
+HORIZON = 100
+
+
+class Experiment(NamedTuple):
+    """A diagram, its environment and the thesis protocol for it (spec §11.1)."""
+
+    algorithm: str
+    domain: str
+    preset: str
+    diagram: Diagram
+    env: Environment
+    learn_episodes: int  # env episodes per learning run (one per epoch)
+    eval_episodes: int  # env episodes per evaluation run
+    epochs: int = 25
+
+
+class _Domain(NamedTuple):
+    high_mean: tuple
+    high_std: tuple
+    high_eps: float
+    high_fit: int
+    learn_episodes: int
+    eval_episodes: int
+
+
+_DOMAIN = {
+    "small": _Domain((75.0, 75.0), (40.0, 40.0), 10.0, 20, 200, 20),
+    "regular": _Domain((500.0, 500.0), (255.0, 255.0), 50.0, 40, 800, 50),
+}
+
+
+def angle_error(convention: str):
+    """f1: ``dtheta = wrap(beta - theta_m)``, ``beta = atan2(y_ref - y, x_ref - x)``;
+    ``theta_m = wrap(pi/2 - theta)`` in the nautical convention, ``theta`` in the robotics one."""
+    nautical = convention == "nautical"
+
+    def f1(reference, state):
+        beta = wrap_angle(jnp.arctan2(reference[1] - state[1], reference[0] - state[0]))
+        theta = wrap_angle(jnp.pi / 2 - state[2]) if nautical else state[2]
+        return jnp.reshape(wrap_angle(beta - theta), (1,))
+
+    return f1
+
+
+def cos_reward(dtheta):
+    """f2: the low level's reward ``cos(dtheta)``."""
+    return jnp.cos(dtheta)
+
+
+def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis") -> Experiment:
+    """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``."""
+    if algorithm not in HIERARCHICAL:
+        raise ValueError(f"unknown hierarchical algorithm {algorithm!r}; choose one of {HIERARCHICAL}")
+    if domain not in DOMAINS:
+        raise ValueError(f"unknown domain {domain!r}; choose one of {DOMAINS}")
+    p = get_preset(preset) if isinstance(preset, str) else preset
+    d = _DOMAIN[domain]
+    env = ship_steering(domain, convention=p.convention)
+    sign = -1.0 if p.convention == "nautical" else 1.0
+
+    high_policy = diag_gaussian(constant(), jnp.asarray(d.high_mean, jnp.float32)[:, None], d.high_std)
+    high = control_block(
+        "high", gpomdp(high_policy, adaptive_step(d.high_eps), p.high_gamma, aliasing=p.gpomdp_aliasing),
+        horizon=HORIZON, n_episodes_per_fit=d.high_fit)
+
+    if algorithm == "h-gpomdp":
+        low_policy = diag_gaussian(identity(1), jnp.zeros((1, 1)), 5e-3)
+        low_learner = gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=p.gpomdp_aliasing)
+    else:
+        n = 2 if algorithm == "h-pi" else 1
+        low_learner = pgpe(abs_linear(identity(n), sign=sign),
+                           diag_gaussian_distribution(jnp.zeros(n), jnp.full(n, 1e-3)),
+                           adaptive_step(5e-4), LOW_GAMMA)
+    low = control_block("low", low_learner, horizon=HORIZON, n_episodes_per_fit=10)
+
+    dg = Diagram(f"{algorithm}-{domain}")
+    dg.add(reward_accumulator("acc", gamma=p.high_gamma, formula=p.reward_formula),
+           inputs=[Diagram.REWARD], alarms=["low"])
+    dg.add(high, inputs=[Diagram.STATE], reward="acc", alarms=["low"])
+    dg.add(function_block("f1", angle_error(p.convention), params="angle error"), inputs=["high", Diagram.STATE])
+    dg.add(function_block("f2", cos_reward, params="cos(dtheta)"), inputs=["f1"])
+    low_inputs = ["f1"]
+    if algorithm == "h-pi":
+        dg.add(error_accumulator("ea"), inputs=["f1"])  # no alarm: EA = 0, as in the thesis runs
+        low_inputs.append("ea")
+    dg.add(low, inputs=low_inputs, reward="f2")
+    return Experiment(algorithm, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes)
+
+
+def experiment(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis") -> Experiment:
+    """Any ship-steering experiment of the thesis by name."""
+    if algorithm in HIERARCHICAL:
+        return hierarchical(algorithm, domain, preset)
+    raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {ALGORITHMS}")
+
+
+ALGORITHMS = HIERARCHICAL

@@ -1,0 +1,100 @@
+"""Learner interface and the fixed-capacity dataset a control block hands to ``fit``.
+
+A learner is an immutable record of pure functions, in the style of optax's
+``GradientTransformation`` and evosax's ask/tell strategies: hyper-parameters are closed over as
+static Python values, everything that changes lives in the learner-state pytree.
+
+Learners *maximise* the return. Gradient learners take an optax ``GradientTransformation`` and
+feed it the *negated* ascent direction, so that any optax optimiser (which minimises) can be used.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+PyTree = Any
+
+
+class StepBuffer(NamedTuple):
+    """Transitions ``(s, a, r, s', absorbing, last)`` of a control block, capacity ``C``.
+
+    Rows ``[0, Dataset.n_steps)`` are valid, in the order they were recorded; an own episode
+    ends at a row with ``last = True``. ``last`` is the block's own flag (env last OR its own
+    horizon / termination), ``absorbing`` likewise (env absorbing OR termination condition).
+    """
+
+    s: Array  # [C, ds] float32
+    a: Array  # [C, da] float32 (int32 for discrete actions)
+    r: Array  # [C] float32
+    s_next: Array  # [C, ds] float32
+    absorbing: Array  # [C] bool
+    last: Array  # [C] bool
+
+
+class EpisodeTable(NamedTuple):
+    """One row per completed own episode of the control block, capacity ``E``.
+
+    ``J[i] = sum_t gamma^t r_{i,t}`` with the learner's own ``gamma`` (t counted in the block's
+    own steps from 0), accumulated online so episode-based learners never need the step buffer.
+    ``info`` is whatever ``Learner.episode_info`` returned at the episode's end (for parameter-
+    exploring learners the policy parameters theta drawn at that episode's start).
+    """
+
+    J: Array  # [E] float32
+    info: PyTree  # pytree, leading dim E
+
+
+class Dataset(NamedTuple):
+    steps: StepBuffer
+    n_steps: Array  # int32 scalar: number of valid rows of ``steps``
+    episodes: EpisodeTable
+    n_episodes: Array  # int32 scalar: number of valid rows of ``episodes``
+
+
+class Learner(NamedTuple):
+    """A learning algorithm together with its policy, as pure functions.
+
+    Attributes:
+      init: ``init(key) -> state``; the initial learner state (policy parameters, optimiser
+        state, the current theta of a parameter-exploring learner, ...).
+      episode_start: ``episode_start(state, key) -> state``; called at the start of each of the
+        block's own episodes (parameter-exploring learners draw theta here).
+      act: ``act(state, obs, key) -> action``; ``obs`` is the control block's 1-D state
+        (concatenated inputs); the learner applies its own feature map.
+      fit: ``fit(state, dataset) -> state``; one update from a :class:`Dataset`.
+      episode_info: ``episode_info(state) -> pytree`` stored per own episode in the
+        dataset's :class:`EpisodeTable` (``()`` when not needed).
+      gamma: the learner's own discount factor (static).
+      needs_steps: whether ``fit`` reads ``dataset.steps`` (static). When False the control block
+        keeps no step buffer at all (capacity 0), only the episode table.
+      name: a short human-readable name.
+    """
+
+    init: Callable[[Array], PyTree]
+    episode_start: Callable[[PyTree, Array], PyTree]
+    act: Callable[[PyTree, Array, Array], Array]
+    fit: Callable[[PyTree, Dataset], PyTree]
+    episode_info: Callable[[PyTree], PyTree]
+    gamma: float
+    needs_steps: bool
+    name: str = "learner"
+
+
+def no_episode_start(state: PyTree, key: Array) -> PyTree:
+    """``episode_start`` of learners that do nothing at episode start."""
+    del key
+    return state
+
+
+def no_episode_info(state: PyTree) -> PyTree:
+    """``episode_info`` of learners that need nothing per episode."""
+    del state
+    return ()
+
+
+def valid_mask(n_valid: Array, capacity: int) -> Array:
+    """Boolean ``[capacity]`` mask of the first ``n_valid`` rows."""
+    return jnp.arange(capacity) < n_valid

@@ -1,0 +1,112 @@
+"""PGPE: policy gradients with parameter-based exploration (spec §10.4; Sehnke et al. 2010).
+
+Episode-based: reads only ``dataset.episodes`` (J_i and the theta_i drawn at episode start).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax.flatten_util import ravel_pytree
+
+from hrljax.distributions import Distribution
+from hrljax.learners.base import Array, Dataset, Learner, PyTree, valid_mask
+from hrljax.policies import DeterministicPolicy
+
+
+class PGPEState(NamedTuple):
+    """Learner state of :func:`pgpe`.
+
+    Attributes:
+      rho: distribution parameters (e.g. ``DiagGaussianRho(mu, std)``).
+      theta: flat ``[n_params]`` policy parameters of the current own episode.
+      opt_state: optimiser state (over ``rho``).
+    """
+
+    rho: PyTree
+    theta: Array
+    opt_state: optax.OptState
+
+
+def pgpe_gradient(scores: Array, J: Array, mask: Array) -> Array:
+    """PGPE ascent direction over the valid episodes (spec §10.4).
+
+    With nabla_i = grad_rho log p(theta_i | rho) (``scores [E, P]``):
+
+      b = mean_i(J_i nabla_i^2) / mean_i(nabla_i^2)   (per component, non-finite -> 0)
+      g = mean_i nabla_i (J_i - b)
+
+    Means are over rows with ``mask = True`` (g = 0 if there are none).
+    """
+    m = jnp.asarray(mask, bool)
+    scores = jnp.where(m[:, None], scores, 0.0)
+    J = jnp.where(m, jnp.asarray(J, jnp.float32), 0.0)
+    n = jnp.maximum(jnp.sum(m), 1).astype(jnp.float32)
+    s2 = jnp.square(scores)
+    b = (jnp.sum(J[:, None] * s2, axis=0) / n) / (jnp.sum(s2, axis=0) / n)
+    b = jnp.where(jnp.isfinite(b), b, 0.0)
+    terms = jnp.where(m[:, None], scores * (J[:, None] - b), 0.0)
+    return jnp.sum(terms, axis=0) / n
+
+
+def pgpe(policy: DeterministicPolicy, distribution: Distribution,
+         optimizer: optax.GradientTransformation, gamma: float) -> Learner:
+    """PGPE learner (spec §10.4), episode-based (``needs_steps=False``).
+
+    State :class:`PGPEState` ``(rho, theta, opt_state)``. ``init`` draws theta ~ p(.|rho_0);
+    ``episode_start`` draws a fresh theta ~ p(.|rho); ``act(state, obs, key) =
+    policy.apply(theta, obs)`` (key unused); ``episode_info = theta``. ``fit`` reads
+    ``dataset.episodes`` (J ``[E]``, info = theta ``[E, n]``, first ``n_episodes`` rows valid),
+    forms g of :func:`pgpe_gradient` over the flattened rho and applies
+    ``updates, opt = optimizer.update(-g, opt, rho); rho += updates`` (maximising).
+
+    Args:
+      policy: a :class:`~hrljax.policies.DeterministicPolicy` over flat theta.
+      distribution: a :class:`~hrljax.distributions.Distribution` over theta.
+      optimizer: any optax transformation, e.g. :func:`~hrljax.learners.adaptive.adaptive_step`.
+      gamma: the learner's own discount factor (the control block uses it for J_i).
+    """
+    gamma = float(gamma)
+
+    def init(key: Array) -> PGPEState:
+        rho = distribution.init()
+        theta = distribution.sample(rho, key)
+        return PGPEState(rho, theta, optimizer.init(rho))
+
+    def episode_start(state: PGPEState, key: Array) -> PGPEState:
+        return state._replace(theta=distribution.sample(state.rho, key))
+
+    def act(state: PGPEState, obs: Array, key: Array) -> Array:
+        del key
+        return policy.apply(state.theta, obs)
+
+    def episode_info(state: PGPEState) -> Array:
+        return state.theta
+
+    def fit(state: PGPEState, dataset: Dataset) -> PGPEState:
+        table = dataset.episodes
+        capacity = table.J.shape[0]
+        mask = valid_mask(dataset.n_episodes, capacity)
+        flat, unravel = ravel_pytree(state.rho)
+
+        def flat_score(theta):
+            return jax.grad(lambda p: distribution.log_prob(unravel(p), theta))(flat)
+
+        scores = jax.vmap(flat_score)(table.info)
+        g = pgpe_gradient(scores, table.J, mask)
+        neg_g = jax.tree_util.tree_map(lambda x: -x, unravel(g))
+        updates, opt_state = optimizer.update(neg_g, state.opt_state, state.rho)
+        return PGPEState(optax.apply_updates(state.rho, updates), state.theta, opt_state)
+
+    return Learner(
+        init=init,
+        episode_start=episode_start,
+        act=act,
+        fit=fit,
+        episode_info=episode_info,
+        gamma=gamma,
+        needs_steps=False,
+        name="PGPE",
+    )
