@@ -16,11 +16,12 @@ from typing import Any, Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import Context, mask_inactive
+from hrljax.blocks.base import Context, FitPhase, InnerContext, block_phases, mask_inactive
 from hrljax.blocks.placeholders import LAST_ACTION, PLACEHOLDER_KINDS, REWARD, STATE, placeholder
+from hrljax.blocks.selector import is_index_spec
 from hrljax.diagram import Diagram
 from hrljax.envs.base import Environment
-from hrljax.errors import DiagramError, ShapeError
+from hrljax.errors import ActionShapeError, ConfigError, DiagramError, SelectorError, ShapeError
 
 
 class LaneState(NamedTuple):
@@ -32,13 +33,15 @@ class LaneState(NamedTuple):
     reward: jax.Array  # env reward of the last cycle
     absorbing: jax.Array
     last: jax.Array
-    key: jax.Array
+    key: jax.Array  # the experiment's PRNG key
+    keys: jax.Array  # [slots, 2]: this cycle's keys (env, reset, one per block), split off ``key``
 
 
 class Stage(NamedTuple):
     kind: str  # "lane" or "fit"
-    fn: Optional[Callable] = None  # lane: fn(lane, active) -> lane
-    block: Optional[str] = None  # fit: the control block
+    fn: Optional[Callable] = None  # lane: fn((lane, key), active) -> (lane, key)
+    block: Optional[str] = None  # fit: the block whose fit phase this is
+    phase: Optional[FitPhase] = None
 
 
 class CompiledDiagram(NamedTuple):
@@ -49,22 +52,50 @@ class CompiledDiagram(NamedTuple):
     sink: str
     init: Callable  # init(key) -> LaneState
     begin_run: Callable  # begin_run(lane) -> lane
-    reset: Callable  # reset(lane, key) -> lane: env reset + every block's reset (spec §4.2)
+    reset: Callable  # reset(lane) -> lane: env reset + every block's reset (spec §4.2)
     stages: Callable  # stages(learn: bool) -> list[Stage]: one cycle
-    fit_blocks: tuple  # names of blocks with a fit phase
+
+
+def lookup(diagram: Diagram, states: dict, name: str):
+    """The state of block ``name``: a top-level entry of ``states``, or the inner state of a
+    block inside a selector (``states[selector].inner[name]``)."""
+    owner = diagram.owner(name)
+    return states[name] if owner == name else states[owner].inner[name]
+
+
+def _reward_alarm(diagram: Diagram, name: str, states: dict, skip=frozenset()):
+    """Reward and alarm of ``name`` from its sources, ignoring sources in ``skip``."""
+    reward_src = diagram.reward_source(name)
+    if reward_src and reward_src not in skip:
+        reward = jnp.ravel(lookup(diagram, states, reward_src).output)[0].astype(jnp.float32)
+    else:
+        reward = jnp.zeros((), jnp.float32)
+    alarm_srcs = diagram.alarms.get(name, [])
+    alarm = jnp.zeros((), bool)
+    for src in alarm_srcs:
+        if src not in skip:
+            alarm = alarm | lookup(diagram, states, src).alarm.astype(bool)
+    return reward, alarm
 
 
 def _ctx(diagram: Diagram, name: str, states: dict, lane: LaneState, active, key, learn: bool) -> Context:
-    reward_src = diagram.reward_source(name)
-    reward = jnp.ravel(states[reward_src].output)[0].astype(jnp.float32) if reward_src else jnp.zeros((), jnp.float32)
-    alarm_srcs = diagram.alarms.get(name, [])
-    alarm = jnp.ones((), bool)
-    if alarm_srcs:
-        alarm = jnp.zeros((), bool)
-        for src in alarm_srcs:
-            alarm = alarm | states[src].alarm.astype(bool)
+    reward, alarm = _reward_alarm(diagram, name, states)
+    if not diagram.alarms.get(name, []):
+        alarm = jnp.ones((), bool)
+    block = diagram.blocks[name]
+    inner = None
+    if block.inner:
+        members = frozenset(b.name for b in block.inner)
+        inner = {}
+        for b in block.inner:
+            r, a = _reward_alarm(diagram, b.name, states, skip=members)
+            src = diagram.reward_source(b.name)
+            alarm_srcs = diagram.alarms.get(b.name, [])
+            inner[b.name] = InnerContext(
+                reward=r, alarm=a, reward_from=src if src in members else None,
+                alarm_from=tuple(x for x in alarm_srcs if x in members), has_alarm=bool(alarm_srcs))
     return Context(reward=reward, alarm=alarm, absorbing=lane.absorbing, last=lane.last,
-                   active=active, key=key, learn=learn)
+                   active=active, key=key, learn=learn, inner=inner)
 
 
 def _wrap_error(block_name: str, what: str, err: Exception) -> DiagramError:
@@ -77,6 +108,8 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     """Check ``diagram`` against ``env`` and build its pure per-experiment functions."""
     if env_params is None:
         env_params = env.default_params
+    if not isinstance(env.horizon, int) or isinstance(env.horizon, bool) or env.horizon <= 0:
+        raise ConfigError(f"environment {env.name!r}: horizon must be a positive integer, got {env.horizon!r}")
     order = tuple(diagram.order())
     sink = diagram.sink()
     blocks = dict(diagram.blocks)
@@ -85,14 +118,20 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     blocks[REWARD] = placeholder(REWARD, (1,))
     blocks[LAST_ACTION] = placeholder(LAST_ACTION, tuple(env.action_shape))
     index = {name: i for i, name in enumerate(order)}
-    fit_blocks = tuple(n for n in order if blocks[n].fit is not None)
 
     # -- shapes, block by block, in order ---------------------------------------------------
     key0 = jax.random.PRNGKey(0)
     out_specs: dict = {}
     state_specs: dict = {}
     for name in order:
-        in_specs = [out_specs[src] for src in diagram.inputs.get(name, [])]
+        srcs = diagram.inputs.get(name, [])
+        in_specs = [out_specs[src] for src in srcs]
+        if blocks[name].lists and in_specs and not is_index_spec(in_specs[0]):
+            spec0 = in_specs[0]
+            raise SelectorError(
+                f"selector {name!r}: its first input {srcs[0]!r} (the list index) has shape {tuple(spec0.shape)} and "
+                f"dtype {jnp.dtype(spec0.dtype).name}; it must be one integer or bool — connect an index first (a "
+                f"discretization_block, a constant_block(k), or a function block returning jnp.int32)")
         try:
             spec = jax.eval_shape(blocks[name].init, key0, in_specs)
         except DiagramError:
@@ -101,13 +140,34 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
             raise _wrap_error(name, "initialisation", err) from None
         state_specs[name] = spec
         out_specs[name] = jax.ShapeDtypeStruct(spec.output.shape, spec.output.dtype)
+        for inner in blocks[name].inner:
+            ispec = spec.inner[inner.name]
+            out_specs[inner.name] = jax.ShapeDtypeStruct(ispec.output.shape, ispec.output.dtype)
     action_spec = out_specs[sink]
     if tuple(action_spec.shape) != tuple(env.action_shape):
-        raise ShapeError(f"block {sink!r} produces the env action with shape {tuple(action_spec.shape)}, but "
-                         f"{env.name} expects {tuple(env.action_shape)}")
+        raise ActionShapeError(f"block {sink!r} produces the env action with shape {tuple(action_spec.shape)}, but "
+                               f"{env.name} expects {tuple(env.action_shape)}; make {sink!r} output "
+                               f"{tuple(env.action_shape)} (or connect the right block last)")
+
+    ENV_SLOT, RESET_SLOT = 0, 1
+    key_slot = {}  # block name -> first of its key slots (env and reset keys come first)
+    n_slots = 2
+    for name in order:
+        key_slot[name] = n_slots
+        n_slots += blocks[name].n_keys
+    no_key = jnp.zeros((0, 2), jnp.uint32)
+
+    def block_keys(keys, name):
+        n = blocks[name].n_keys
+        return keys[key_slot[name]:key_slot[name] + n] if n else no_key
+
+    def next_keys(lane):
+        """Split this lane's key into the next cycle's keys, once per cycle."""
+        new = jax.random.split(lane.key, n_slots + 1)
+        return lane._replace(key=new[0], keys=new[1:])
 
     def inputs_of(name, states):
-        return [states[src].output for src in diagram.inputs.get(name, [])]
+        return [lookup(diagram, states, src).output for src in diagram.inputs.get(name, [])]
 
     def init(key):
         states = {}
@@ -116,15 +176,18 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
             states[name] = blocks[name].init(jax.random.fold_in(key, index[name]), in_specs)
         z = jnp.zeros((), bool)
         env_state = env.reset(key, env_params)[1]
-        return LaneState(states, env_state, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), z, z,
-                         jax.random.fold_in(key, len(order)))
+        lane = LaneState(states, env_state, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), z, z,
+                         jax.random.fold_in(key, len(order)), jnp.zeros((n_slots, 2), jnp.uint32))
+        return next_keys(lane)
 
     def begin_run(lane):
         return lane._replace(blocks={n: blocks[n].begin_run(s) for n, s in lane.blocks.items()})
 
-    def reset(lane, key):
-        k_env, k_blocks = jax.random.split(key)
+    def reset(lane):
+        """Env reset, then every block's reset in order, with this cycle's reset key."""
+        k_env, k_blocks = jax.random.split(lane.keys[RESET_SLOT])
         obs, env_state = env.reset(k_env, env_params)
+        reset_keys = jax.random.split(k_blocks, n_slots)
         states = dict(lane.blocks)
         states[STATE] = states[STATE]._replace(output=obs)
         states[REWARD] = states[REWARD]._replace(output=jnp.zeros_like(states[REWARD].output))
@@ -133,8 +196,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         lane = lane._replace(env=env_state, t=jnp.zeros((), jnp.int32), reward=jnp.zeros((), jnp.float32),
                              absorbing=z, last=z)
         for name in order[len(PLACEHOLDER_KINDS):]:
-            ctx = _ctx(diagram, name, states, lane, jnp.ones((), bool), jax.random.fold_in(k_blocks, index[name]),
-                       False)
+            ctx = _ctx(diagram, name, states, lane, jnp.ones((), bool), block_keys(reset_keys, name), False)
             try:
                 states[name] = blocks[name].reset(states[name], inputs_of(name, states), ctx)
             except DiagramError:
@@ -144,10 +206,9 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         return lane._replace(blocks=states)
 
     def env_stage(lane, active):
-        k_env, k_cycle, k_next = jax.random.split(lane.key, 3)
         states = dict(lane.blocks)
         action = states[sink].output
-        obs, env_state, r, absorbing = env.step(k_env, lane.env, action, env_params)
+        obs, env_state, r, absorbing = env.step(lane.keys[ENV_SLOT], lane.env, action, env_params)
         t = lane.t + 1
         last = (t >= env.horizon) | absorbing
         states[STATE] = states[STATE]._replace(output=jnp.where(active, obs, states[STATE].output))
@@ -155,26 +216,25 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
             output=jnp.where(active, jnp.reshape(r, (1,)).astype(jnp.float32), states[REWARD].output))
         states[LAST_ACTION] = states[LAST_ACTION]._replace(
             output=jnp.where(active, action, states[LAST_ACTION].output))
-        new = LaneState(states, env_state, t, jnp.asarray(r, jnp.float32), absorbing, last, k_next)
-        kept = lane._replace(blocks=states)
+        new = lane._replace(env=env_state, t=t, reward=jnp.asarray(r, jnp.float32), absorbing=absorbing, last=last)
         masked = jax.tree_util.tree_map(lambda n, o: jnp.where(active, n, o),
-                                        new._replace(blocks={}), kept._replace(blocks={}))
-        # the cycle key is folded per block below; keep it alongside the new lane key
-        return masked._replace(blocks=states), k_cycle
+                                        new._replace(blocks={}), lane._replace(blocks={}))
+        return masked._replace(blocks=states)
 
-    def block_ops(name, phase, learn):
-        block = blocks[name]
-        fn = block.act if phase == "act" else block.step
+    def end_of_cycle(lane, active):
+        fresh = next_keys(lane)
+        return lane._replace(key=jnp.where(active, fresh.key, lane.key), keys=jnp.where(active, fresh.keys, lane.keys))
 
-        def op(lane, active, k_cycle):
+    def block_op(name, fn, learn):
+        def op(lane, active):
             states = dict(lane.blocks)
-            ctx = _ctx(diagram, name, states, lane, active, jax.random.fold_in(k_cycle, index[name]), learn)
+            ctx = _ctx(diagram, name, states, lane, active, block_keys(lane.keys, name), learn)
             try:
                 new = fn(states[name], inputs_of(name, states), ctx)
             except DiagramError:
                 raise
             except Exception as err:  # noqa: BLE001 - reported in words, naming the block
-                raise _wrap_error(name, phase, err) from None
+                raise _wrap_error(name, "cycle", err) from None
             states[name] = mask_inactive(active, new, states[name])
             return lane._replace(blocks=states)
 
@@ -183,33 +243,35 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     def stages(learn: bool) -> list:
         """One cycle as a list of stages; ``learn`` is static (evaluation runs have no fit)."""
         segments: list = [[]]
-        out: list = []
+        fits: list = []
         for name in order[len(PLACEHOLDER_KINDS):]:
-            block = blocks[name]
-            segments[-1].append(block_ops(name, "step", learn))
-            if block.fit is not None:
-                if learn:
-                    segments.append([])
-                    out.append(name)
-                segments[-1].append(block_ops(name, "act", learn))
+            for phase in block_phases(blocks[name]):
+                if isinstance(phase, FitPhase):
+                    if learn:
+                        fits.append((name, phase))
+                        segments.append([])
+                else:
+                    segments[-1].append(block_op(name, phase, learn))
 
-        def make_lane_stage(ops, first):
-            def stage(lane_and_key, active):
-                lane, k_cycle = lane_and_key
+        def make_lane_stage(ops, first, final):
+            def stage(lane, active):
                 if first:
-                    lane, k_cycle = env_stage(lane, active)
+                    lane = env_stage(lane, active)
                 for op in ops:
-                    lane = op(lane, active, k_cycle)
-                return lane, k_cycle
+                    lane = op(lane, active)
+                if final:
+                    lane = end_of_cycle(lane, active)
+                return lane
             return stage
 
-        result = [Stage("lane", make_lane_stage(segments[0], True))]
-        for fit_name, seg in zip(out, segments[1:]):
-            result.append(Stage("fit", block=fit_name))
-            result.append(Stage("lane", make_lane_stage(seg, False)))
+        n = len(segments)
+        result = [Stage("lane", make_lane_stage(segments[0], True, n == 1))]
+        for j, ((fit_name, phase), seg) in enumerate(zip(fits, segments[1:])):
+            result.append(Stage("fit", block=fit_name, phase=phase))
+            result.append(Stage("lane", make_lane_stage(seg, False, j == n - 2)))
         return result
 
-    compiled = CompiledDiagram(diagram, env, env_params, order, sink, init, begin_run, reset, stages, fit_blocks)
+    compiled = CompiledDiagram(diagram, env, env_params, order, sink, init, begin_run, reset, stages)
     _check_abstractly(compiled)
     return compiled
 
@@ -225,7 +287,7 @@ def _check_abstractly(compiled: CompiledDiagram) -> None:
         raise DiagramError(f"diagram initialisation failed: {err}") from None
 
     def run_reset(l):
-        return compiled.reset(compiled.begin_run(l), key)
+        return compiled.reset(compiled.begin_run(l))
 
     try:
         lane = jax.eval_shape(run_reset, lane)
@@ -235,16 +297,12 @@ def _check_abstractly(compiled: CompiledDiagram) -> None:
         raise DiagramError(f"diagram reset failed: {err}") from None
     for learn in (False, True):
         def cycle(l, learn=learn):
-            carry = (l, key)
             for st in compiled.stages(learn):
                 if st.kind == "lane":
-                    carry = st.fn(carry, jnp.ones((), bool))
+                    l = st.fn(l, jnp.ones((), bool))
                 else:
-                    block = compiled.diagram.all_blocks()[st.block]
-                    bs = carry[0].blocks[st.block]
-                    fitted = block.fit(bs)
-                    carry = (carry[0]._replace(blocks={**carry[0].blocks, st.block: fitted}), carry[1])
-            return carry[0]
+                    l = l._replace(blocks={**l.blocks, st.block: st.phase.fit(l.blocks[st.block])})
+            return l
         try:
             jax.eval_shape(cycle, lane)
         except DiagramError:

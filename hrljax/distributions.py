@@ -82,3 +82,79 @@ def diag_gaussian_distribution(mu, std) -> Distribution:
         return DiagGaussianRho(mu_new, jnp.sqrt(var))
 
     return Distribution(init=init, sample=sample, log_prob=log_prob, mle=mle)
+
+
+class CholeskyGaussianRho(NamedTuple):
+    """rho = (mu, chol) of :func:`cholesky_gaussian_distribution`; Sigma = L L^T with
+    L = tril(chol) (entries above the diagonal are ignored and get zero gradient)."""
+
+    mu: Array  # [n]
+    chol: Array  # [n, n] lower triangular
+
+
+def cholesky_gaussian_distribution(mu, chol, jitter: float = 0.0) -> Distribution:
+    """theta ~ N(mu, L L^T), rho = CholeskyGaussianRho(mu, L) with L lower triangular (spec §9.4).
+
+      theta = mu + L z,  z ~ N(0, I)
+      log p(theta|rho) = -1/2 ||L^{-1}(theta - mu)||^2 - sum_k log|L_kk| - n/2 log 2 pi
+
+    (differentiable in mu and L; only the lower triangle of ``chol`` enters).
+
+    ``mle(thetas [N, n], weights [N] | None, mask [N] | None)``:
+      weighted:   mu' = sum_i d_i theta_i / sum d;
+                  Sigma' = sum_i d_i (theta_i - mu')(theta_i - mu')^T / Z,  Z = sum d - sum d^2/sum d
+                  (the unbiased weighted covariance of the M-2018 ``GaussianCholeskyDistribution``);
+      unweighted: sample mean and the unbiased sample covariance (divisor N - 1, what M-2018's
+                  ``np.cov`` meant) over the valid rows;
+      then L' = cholesky(Sigma' + jitter I). Sigma' is singular when fewer samples than
+      dimensions carry weight, and Cholesky then gives NaN; ``jitter > 0`` regularises (default
+      0, as in M-2018). Rows with ``mask = False`` (or zero weight) are ignored.
+
+    Args:
+      mu: initial mean ``[n]``.
+      chol: initial lower-triangular factor ``[n, n]`` (a scalar or ``[n]`` gives a diagonal).
+      jitter: ridge added to Sigma' before the factorisation in ``mle``.
+    """
+    mu0 = jnp.asarray(mu, jnp.float32).reshape(-1)
+    n = mu0.shape[0]
+    c = jnp.asarray(chol, jnp.float32)
+    if c.ndim < 2:
+        c = jnp.diag(jnp.broadcast_to(c, (n,)))
+    if c.shape != (n, n):
+        raise ValueError(f"chol must be [{n}, {n}], got {c.shape}")
+    chol0 = jnp.tril(c)
+    jitter = float(jitter)
+
+    def init() -> CholeskyGaussianRho:
+        return CholeskyGaussianRho(mu0, chol0)
+
+    def sample(rho: CholeskyGaussianRho, key: Array) -> Array:
+        z = jax.random.normal(key, (n,), jnp.float32)
+        return rho.mu + jnp.tril(rho.chol) @ z
+
+    def log_prob(rho: CholeskyGaussianRho, theta: Array) -> Array:
+        L = jnp.tril(rho.chol)
+        z = jax.scipy.linalg.solve_triangular(L, jnp.asarray(theta, jnp.float32) - rho.mu, lower=True)
+        return (-0.5 * jnp.sum(jnp.square(z)) - jnp.sum(jnp.log(jnp.abs(jnp.diag(L))))
+                - 0.5 * n * math.log(2.0 * math.pi))
+
+    def mle(thetas: Array, weights: Optional[Array] = None,
+            mask: Optional[Array] = None) -> CholeskyGaussianRho:
+        thetas = jnp.asarray(thetas, jnp.float32)
+        valid = jnp.ones(thetas.shape[:1], bool) if mask is None else jnp.asarray(mask, bool)
+        thetas = jnp.where(valid[:, None], thetas, 0.0)
+        if weights is None:
+            d = valid.astype(jnp.float32)
+            sd = jnp.sum(d)
+            z = sd - 1.0
+        else:
+            d = jnp.where(valid, jnp.asarray(weights, jnp.float32), 0.0)
+            sd = jnp.sum(d)
+            z = sd - jnp.sum(jnp.square(d)) / sd
+        mu_new = jnp.sum(d[:, None] * thetas, axis=0) / sd
+        delta = jnp.where(valid[:, None], thetas - mu_new, 0.0)
+        sigma = (delta.T * d[None, :]) @ delta / z
+        sigma = 0.5 * (sigma + sigma.T) + jitter * jnp.eye(n, dtype=jnp.float32)
+        return CholeskyGaussianRho(mu_new, jnp.linalg.cholesky(sigma))
+
+    return Distribution(init=init, sample=sample, log_prob=log_prob, mle=mle)

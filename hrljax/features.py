@@ -6,6 +6,7 @@ state ``x`` to a 1-D float32 feature vector of static length ``n_features``. Rec
 """
 from __future__ import annotations
 
+import itertools
 from typing import Callable, NamedTuple, Sequence, Union
 
 import jax
@@ -77,41 +78,168 @@ def tiling_ranges(low, high, n_tiles, n_tilings: int = 1):
     return lows, highs
 
 
-def tiles(
-    low: Sequence[float],
-    high: Sequence[float],
-    n_tiles: Union[int, Sequence[int]],
-    n_tilings: int = 1,
-) -> Features:
-    """One-hot tile coding over ``n_tilings`` tilings of D dims (spec §9.1, M-2018 generation).
+def tiling_ranges_sept2018(low, high, n_tiles, n_tilings: int = 1, uniform: bool = False):
+    """Ranges ``[n_tilings, D]`` (lows, highs) of the Sept-2018 tiling generation (spec §9.1).
 
-    For each tiling with ranges [lo_i, hi_i) and N_i tiles, if lo_i <= x_i < hi_i for all i the
-    active tile is ``index = sum_i floor(N_i (x_i - lo_i)/(hi_i - lo_i)) * prod_{j<i} N_j`` (first
-    dim fastest); otherwise the tiling contributes an all-zero block. Only the first D components
-    of ``x`` are used. ``phi`` concatenates the tilings' one-hot blocks:
-    ``n_features = n_tilings * prod_i N_i``.
-
-    Example (thesis flat agents): ``tiles([0, 0, -pi], [150, 150, pi], [5, 5, 6])`` -> 150.
+    shift = 1 if ``uniform`` else 2 d + 1 for dimension d (1, 3, 5, ...);
+    width = (high - low) / (N n_t - shift n_t + shift); tiling i in [0, n_t) covers
+    [low - (n_t - 1 - i) width shift, high + i width]. The upper end is *not* multiplied by
+    shift, so with ``uniform=False`` the tilings of a dimension d > 0 have unequal spans (as in
+    the 2018 code). With ``uniform=True`` this equals :func:`tiling_ranges`.
     """
-    lows, highs = tiling_ranges(low, high, n_tiles, n_tilings)
-    d = lows.shape[1]
-    n = np.broadcast_to(np.asarray(n_tiles, np.int64), (d,)).astype(np.int32)
-    mult = np.concatenate([[1], np.cumprod(n)[:-1]]).astype(np.int32)
-    size = int(np.prod(n))
+    low = np.asarray(low, np.float64).reshape(-1)
+    high = np.asarray(high, np.float64).reshape(-1)
+    n = np.broadcast_to(np.asarray(n_tiles, np.int64), low.shape)
+    shift = np.ones_like(low) if uniform else 2.0 * np.arange(low.size) + 1.0
+    width = (high - low) / (n * n_tilings - shift * n_tilings + shift)
+    i = np.arange(n_tilings)[:, None]
+    lows = low[None, :] - (n_tilings - 1 - i) * (width * shift)[None, :]
+    highs = high[None, :] + i * width[None, :]
+    return lows, highs
+
+
+def tilings(lows, highs, n_tiles, components: Sequence[int] | None = None) -> Features:
+    """One-hot tile coding over explicit tilings (spec §9.1).
+
+    Tiling t covers the box ``[lows[t, i], highs[t, i])`` of the state components
+    ``components`` (default: the first D) with ``n_tiles[t, i]`` tiles along dimension i
+    (``n_tiles`` may be ``[D]``, shared by all tilings, or ``[n_t, D]``). For a point inside the
+    box the active tile of tiling t is
+    ``sum_i floor(N_ti (x_i - lo_ti)/(hi_ti - lo_ti)) prod_{j<i} N_tj`` (first dimension
+    fastest); outside it, tiling t contributes an all-zero block. ``phi`` concatenates the
+    tilings' one-hot blocks, ``n_features = sum_t prod_i N_ti``.
+
+    Args:
+      lows, highs: ``[n_t, D]`` (or ``[D]`` for one tiling) range ends.
+      n_tiles: tiles per dimension, ``[D]`` or ``[n_t, D]`` (an int is broadcast).
+      components: the state components the D dimensions read (static indices).
+    """
+    lows = np.atleast_2d(np.asarray(lows, np.float64))
+    highs = np.atleast_2d(np.asarray(highs, np.float64))
+    if lows.shape != highs.shape:
+        raise ValueError(f"lows {lows.shape} and highs {highs.shape} must have the same shape")
+    n_t, d = lows.shape
+    n = np.broadcast_to(np.asarray(n_tiles, np.int64), (n_t, d)).astype(np.int32)
+    if np.any(n < 1):
+        raise ValueError(f"every tiling needs at least one tile per dimension, got {n_tiles}")
+    if np.any(highs <= lows):
+        raise ValueError("every range needs high > low")
+    comps = np.arange(d, dtype=np.int32) if components is None else np.asarray(components, np.int32).reshape(-1)
+    if comps.size != d:
+        raise ValueError(f"components has {comps.size} entries for {d} dimensions")
+    mult = np.concatenate([np.ones((n_t, 1), np.int64), np.cumprod(n, axis=1)[:, :-1]], axis=1).astype(np.int32)
+    sizes = np.prod(n.astype(np.int64), axis=1)
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32)
+    total = int(np.sum(sizes))
 
     lo32 = jnp.asarray(lows, jnp.float32)  # [n_t, D]
     hi32 = jnp.asarray(highs, jnp.float32)
     width32 = jnp.asarray(highs - lows, jnp.float32)
     n32 = jnp.asarray(n, jnp.float32)
+    nmax = jnp.asarray(n - 1)
+    mult_j, off_j = jnp.asarray(mult), jnp.asarray(offsets)
 
     def apply(x: Array) -> Array:
-        xs = jnp.asarray(x, jnp.float32)[:d]
+        xs = jnp.asarray(x, jnp.float32)[comps]
         inside = jnp.all((xs >= lo32) & (xs < hi32), axis=-1)  # [n_t]
         comp = jnp.floor((xs - lo32) * n32 / width32).astype(jnp.int32)
-        comp = jnp.clip(comp, 0, jnp.asarray(n - 1))  # float rounding just below hi
-        index = jnp.sum(comp * jnp.asarray(mult), axis=-1)  # [n_t]
-        onehot = jax.nn.one_hot(index, size, dtype=jnp.float32)
-        onehot = onehot * inside[:, None].astype(jnp.float32)
-        return onehot.reshape(-1)
+        comp = jnp.clip(comp, 0, nmax)  # float rounding just below hi
+        index = off_j + jnp.sum(comp * mult_j, axis=-1)  # [n_t]
+        onehot = jax.nn.one_hot(index, total, dtype=jnp.float32) * inside[:, None].astype(jnp.float32)
+        return jnp.sum(onehot, axis=0)
 
-    return Features(int(n_tilings) * size, apply)
+    return Features(total, apply)
+
+
+def tiles(
+    low: Sequence[float],
+    high: Sequence[float],
+    n_tiles: Union[int, Sequence[int]],
+    n_tilings: int = 1,
+    generation: str = "m2018",
+    uniform: bool = False,
+    components: Sequence[int] | None = None,
+) -> Features:
+    """One-hot tile coding over ``n_tilings`` tilings of D dims (spec §9.1).
+
+    For each tiling with ranges [lo_i, hi_i) and N_i tiles, if lo_i <= x_i < hi_i for all i the
+    active tile is ``index = sum_i floor(N_i (x_i - lo_i)/(hi_i - lo_i)) * prod_{j<i} N_j`` (first
+    dim fastest); otherwise the tiling contributes an all-zero block. Only the first D components
+    of ``x`` are used (or ``components``). ``phi`` concatenates the tilings' one-hot blocks:
+    ``n_features = n_tilings * prod_i N_i``.
+
+    The tilings' ranges come from ``generation``: ``"m2018"`` (thesis era,
+    :func:`tiling_ranges`) or ``"sept2018"`` (with the ``uniform`` flag,
+    :func:`tiling_ranges_sept2018`). See :func:`tilings` for explicit ranges.
+
+    Example (thesis flat agents): ``tiles([0, 0, -pi], [150, 150, pi], [5, 5, 6])`` -> 150.
+    """
+    if generation == "m2018":
+        lows, highs = tiling_ranges(low, high, n_tiles, n_tilings)
+    elif generation == "sept2018":
+        lows, highs = tiling_ranges_sept2018(low, high, n_tiles, n_tilings, uniform)
+    else:
+        raise ValueError(f"unknown tiling generation {generation!r}; choose 'm2018' or 'sept2018'")
+    d = lows.shape[1]
+    return tilings(lows, highs, np.broadcast_to(np.asarray(n_tiles, np.int64), (d,)), components)
+
+
+def tabular(n_states: int) -> Features:
+    """phi(x) = one_hot(int(x[0]), n_states): a tabular state held as an index (e.g. from a
+    discretisation block) in a length-1 float array. An index outside ``[0, n_states)`` gives
+    all zeros."""
+    n_states = int(n_states)
+
+    def apply(x: Array) -> Array:
+        idx = jnp.asarray(x).reshape(-1)[0].astype(jnp.int32)
+        return jax.nn.one_hot(idx, n_states, dtype=jnp.float32)
+
+    return Features(n_states, apply)
+
+
+def polynomial(degrees) -> Features:
+    """Polynomial basis phi_j(x) = prod_d x_d^{k_jd} (spec §9.2).
+
+    ``degrees`` is an integer matrix ``[n_features, D]`` of exponents (one row per basis
+    function, over the first D components of x); a row of zeros is the constant 1, an empty
+    ``D = 0`` row gives the constant basis. Powers are exact repeated products (negative x fine).
+
+    Example: ``polynomial([[0, 0], [1, 0], [0, 1], [1, 1]])`` -> (1, x_0, x_1, x_0 x_1).
+    """
+    deg = np.asarray(degrees, np.int64)
+    if deg.ndim == 1:
+        deg = deg[None, :]
+    if deg.ndim != 2 or np.any(deg < 0):
+        raise ValueError(f"degrees must be a non-negative integer matrix [n_features, D], got {degrees}")
+    n_f, d = deg.shape
+    kmax = int(deg.max()) if deg.size else 0
+    deg_j = jnp.asarray(deg, jnp.int32)
+    cols = jnp.arange(d)[None, :]
+
+    def apply(x: Array) -> Array:
+        xs = jnp.asarray(x, jnp.float32).reshape(-1)[:d]
+        pows = [jnp.ones((d,), jnp.float32)]
+        for _ in range(kmax):
+            pows.append(pows[-1] * xs)
+        table = jnp.stack(pows)  # [kmax + 1, D]
+        if d == 0:
+            return jnp.ones((n_f,), jnp.float32)
+        return jnp.prod(table[deg_j, cols], axis=1)
+
+    return Features(int(n_f), apply)
+
+
+def polynomial_degrees(max_degree: int, input_size: int) -> np.ndarray:
+    """All exponent rows of total degree <= ``max_degree`` over ``input_size`` dimensions, by
+    increasing total degree then lexicographically decreasing exponents (constant first), as the
+    ``degrees`` argument of :func:`polynomial` (the M-2018 ``PolynomialBasis.generate`` set)."""
+    rows = [np.zeros(input_size, np.int64)]
+    for total in range(1, int(max_degree) + 1):
+        level = []
+        for combo in itertools.combinations_with_replacement(range(input_size), total):
+            r = np.zeros(input_size, np.int64)
+            for c in combo:
+                r[c] += 1
+            level.append(r)
+        rows.extend(level)
+    return np.stack(rows)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import mask_inactive
+from hrljax.blocks.base import mask_inactive, restore_data, strip_data
 from hrljax.compile import CompiledDiagram, LaneState
 
 
@@ -55,10 +55,9 @@ def experiment_keys(seed: int, first_experiment: int, n_experiments: int) -> jax
 def make_run(compiled: CompiledDiagram, learn: bool):
     """``run(lanes, n_episodes) -> (lanes, RunMetrics)`` over a batch of lanes (not jitted)."""
     stages = compiled.stages(learn)
-    blocks = compiled.diagram.all_blocks()
     gamma = compiled.env.gamma
 
-    def fit_stage(lanes: LaneState, name: str) -> LaneState:
+    def fit_stage(lanes: LaneState, name: str, phase) -> LaneState:
         """Fit ``name`` in the lanes that are due, one lane at a time.
 
         Under vmap, a per-lane ``cond`` computes the fit in every lane at every step, and even a
@@ -67,18 +66,16 @@ def make_run(compiled: CompiledDiagram, learn: bool):
         fits it and writes back its (small) non-data state, so the cost is the cost of the fits
         actually due.
         """
-        block = blocks[name]
         bs = lanes.blocks[name]
-        due = jax.vmap(block.due)(bs)
+        due = jax.vmap(phase.due)(bs)
 
         def fit_one(carry):
             bs, due = carry
             i = jnp.argmax(due)
             one = jax.tree_util.tree_map(lambda x: x[i], bs)
-            fitted = block.fit(one)
-            small_new, small_old = _without_data(fitted), _without_data(bs)
-            small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), small_old, small_new)
-            return _with_data(small, bs), due.at[i].set(False)
+            fitted = phase.fit(one)
+            small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), strip_data(bs), strip_data(fitted))
+            return restore_data(small, bs), due.at[i].set(False)
 
         def fit_due(bs):
             return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, (bs, due))[0]
@@ -87,24 +84,41 @@ def make_run(compiled: CompiledDiagram, learn: bool):
         return lanes._replace(blocks={**lanes.blocks, name: bs})
 
     def cycle(lanes: LaneState, active) -> LaneState:
-        carry = (lanes, lanes.key)
         for st in stages:
             if st.kind == "lane":
-                carry = jax.vmap(st.fn)(carry, active)
+                lanes = jax.vmap(st.fn)(lanes, active)
             else:
-                carry = (fit_stage(carry[0], st.block), carry[1])
-        return carry[0]
+                lanes = fit_stage(lanes, st.block, st.phase)
+        return lanes
+
+    def reset_all(lanes: LaneState) -> LaneState:
+        return jax.vmap(compiled.reset)(lanes)
 
     def reset_where(lanes: LaneState, which) -> LaneState:
-        keys = jax.vmap(lambda k: jax.random.fold_in(k, 0x5EED))(lanes.key)
-        fresh = jax.vmap(compiled.reset)(lanes, keys)
-        return jax.vmap(_select_lane)(which, fresh, lanes)
+        """Start a new episode in the lanes ``which``, one lane at a time.
+
+        Episodes end in a few lanes per cycle; computing every lane's reset at every cycle (as a
+        vmapped reset + select would) costs as much as the cycle itself.
+        """
+        def reset_one(carry):
+            small, which = carry
+            i = jnp.argmax(which)
+            lane = jax.tree_util.tree_map(lambda x: x[i], small)
+            fresh = strip_data(compiled.reset(lane))
+            small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), small, fresh)
+            return small, which.at[i].set(False)
+
+        def reset_due(lanes):
+            small = jax.lax.while_loop(lambda c: jnp.any(c[1]), reset_one, (strip_data(lanes), which))[0]
+            return restore_data(small, lanes)
+
+        return jax.lax.cond(jnp.any(which), reset_due, lambda l: l, lanes)
 
     def run(lanes: LaneState, n_episodes):
         n_episodes = jnp.asarray(n_episodes, jnp.int32)
         n = lanes.t.shape[0]
         lanes = jax.vmap(compiled.begin_run)(lanes)
-        lanes = reset_where(lanes, jnp.ones((n,), bool))
+        lanes = reset_all(lanes)
         zf, zi = jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32)
         loop = _Loop(lanes, zi, zf, zf, zf, zf + 1.0, zi, zi)
 
@@ -133,14 +147,6 @@ def make_run(compiled: CompiledDiagram, learn: bool):
         return c.lanes, RunMetrics(c.J_sum / denom, c.L_sum / denom, c.steps, c.done)
 
     return run
-
-
-def _without_data(state):
-    return state._replace(data=()) if hasattr(state, "_fields") and "data" in state._fields else state
-
-
-def _with_data(small, full):
-    return small._replace(data=full.data) if hasattr(full, "_fields") and "data" in full._fields else small
 
 
 def _select_lane(pred, new: LaneState, old: LaneState) -> LaneState:

@@ -53,10 +53,31 @@ class Context(NamedTuple):
     active: Array
     key: Array
     learn: bool  # static: True in learning runs
+    inner: Any = None  # blocks with inner blocks (selectors): {inner name: InnerContext}
 
     @property
     def accept(self) -> Array:
         return self.active & (self.alarm | self.last)
+
+
+class InnerContext(NamedTuple):
+    """The reward and alarm connections of one block inside a selector, as the compiler sees them.
+
+    Sources outside the selector are read by the compiler (``reward``, ``alarm``); sources inside
+    the same selector are named (static) so the selector reads them live, in its own order:
+
+    * ``reward``: first element of the outside reward source's output (0 if none or inside);
+    * ``alarm``: OR of the outside alarm sources' alarm outputs (False if none);
+    * ``reward_from``: the reward source if it is inside the same selector, else ``None``;
+    * ``alarm_from``: the alarm sources inside the same selector;
+    * ``has_alarm``: whether the block has any alarm connection (without one its alarm is True).
+    """
+
+    reward: Array
+    alarm: Array
+    reward_from: Optional[str] = None
+    alarm_from: tuple = ()
+    has_alarm: bool = False
 
 
 class BlockState(NamedTuple):
@@ -64,6 +85,16 @@ class BlockState(NamedTuple):
 
     output: Array
     alarm: Array
+
+
+class FitPhase(NamedTuple):
+    """A point of a block's cycle where a fit may be due (see the module docstring).
+
+    ``due(state) -> bool``; ``fit(state) -> state`` must leave every ``data`` field unchanged.
+    """
+
+    due: Callable[[PyTree], Array]
+    fit: Callable[[PyTree], PyTree]
 
 
 class Block(NamedTuple):
@@ -77,6 +108,18 @@ class Block(NamedTuple):
       due, fit, act: the fit phase of learning blocks (``None`` otherwise).
       inner: blocks contained in this one (selector lists), for checks and ordering.
       params: static description shown in drawings and errors.
+      n_keys: PRNG keys the block needs per cycle: ``ctx.key`` is ``[n_keys, 2]`` (fresh every cycle
+        and every reset); 0 for deterministic blocks (their ``ctx.key`` is a constant).
+      phases: the cycle as a sequence of lane functions ``fn(state, inputs, ctx) -> state``
+        and :class:`FitPhase` records; empty means ``(step, FitPhase(due, fit), act)`` for a
+        block with a fit and ``(step,)`` otherwise. In evaluation runs fit phases are skipped.
+      index_range: for blocks whose output is an integer index, the static ``(low, high)``
+        bounds of the values it can take (checked against a selector's lists); else ``None``.
+      lists: a selector's block lists, a tuple of tuples of blocks (``inner`` is their
+        concatenation); empty for every other block.
+
+    A block with ``inner`` blocks keeps their states in a dict field ``inner`` of its state,
+    keyed by inner block name (the compiler reads inner outputs and alarms from there).
     """
 
     name: str
@@ -91,6 +134,19 @@ class Block(NamedTuple):
     act: Optional[Callable[[PyTree, Inputs, Context], PyTree]] = None
     inner: tuple = ()
     params: str = ""
+    phases: tuple = ()
+    n_keys: int = 0
+    index_range: Optional[tuple] = None
+    lists: tuple = ()
+
+
+def block_phases(block: Block) -> tuple:
+    """The cycle of ``block`` as lane functions and :class:`FitPhase` records."""
+    if block.phases:
+        return tuple(block.phases)
+    if block.fit is not None:
+        return (block.step, FitPhase(block.due, block.fit), block.act)
+    return (block.step,)
 
 
 def select_tree(pred: Array, new: PyTree, old: PyTree) -> PyTree:
@@ -98,12 +154,40 @@ def select_tree(pred: Array, new: PyTree, old: PyTree) -> PyTree:
     return jax.tree_util.tree_map(lambda n, o: jnp.where(pred, n, o), new, old)
 
 
+def _is_record(x) -> bool:
+    return isinstance(x, tuple) and hasattr(x, "_fields")
+
+
+def strip_data(tree: PyTree) -> PyTree:
+    """``tree`` with every ``data`` field of every NamedTuple in it (at any depth) replaced by ``()``."""
+    if _is_record(tree):
+        return type(tree)(*[() if f == "data" else strip_data(v) for f, v in zip(tree._fields, tree)])
+    if isinstance(tree, dict):
+        return {k: strip_data(v) for k, v in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return type(tree)(strip_data(v) for v in tree)
+    return tree
+
+
+def restore_data(small: PyTree, full: PyTree) -> PyTree:
+    """Inverse of :func:`strip_data`: put ``full``'s ``data`` fields back into ``small``."""
+    if _is_record(full):
+        return type(full)(*[fv if f == "data" else restore_data(sv, fv)
+                            for f, sv, fv in zip(full._fields, small, full)])
+    if isinstance(full, dict):
+        return {k: restore_data(small[k], v) for k, v in full.items()}
+    if isinstance(full, (list, tuple)):
+        return type(full)(restore_data(s, v) for s, v in zip(small, full))
+    return small
+
+
 def mask_inactive(active: Array, new: PyTree, old: PyTree) -> PyTree:
-    """Keep ``old`` for a finished experiment, except a ``data`` field (the block masks it)."""
-    if hasattr(new, "_fields") and "data" in new._fields:
-        masked = select_tree(active, new._replace(data=()), old._replace(data=()))
-        return masked._replace(data=new.data)
-    return select_tree(active, new, old)
+    """``new`` where ``active`` holds, else ``old`` — except ``data`` fields, taken from ``new``.
+
+    Dataset buffers live in ``data`` fields; their owners write them one masked row at a time,
+    so selecting whole buffers here (O(buffer) work per cycle) is never needed.
+    """
+    return restore_data(select_tree(active, strip_data(new), strip_data(old)), new)
 
 
 def identity_begin_run(state: PyTree) -> PyTree:

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from hrljax.blocks.base import Block, flat_inputs, input_size, select_tree
+from hrljax.errors import ControlBlockError
 from hrljax.learners.base import Dataset, EpisodeTable, Learner, StepBuffer
 
 
@@ -51,8 +52,7 @@ class ControlState(NamedTuple):
     data: tuple  # (StepBuffer, EpisodeTable); masked by the block itself, one row per cycle
 
 
-class ControlBlockError(ValueError):
-    """A control block was configured with invalid settings."""
+# ControlBlockError lives in hrljax.errors (a DiagramError, hence a ValueError); re-exported here.
 
 
 def _check_settings(name, horizon, n_episodes_per_fit, n_steps_per_fit, learner):
@@ -119,10 +119,9 @@ def control_block(
                           ep_return=jnp.zeros((), jnp.float32), ep_discount=jnp.ones((), jnp.float32))
         return state._replace(output=jnp.zeros_like(state.output), alarm=b0, core=core)
 
-    def _start_episode(core, s, key):
-        k_start, k_act = jax.random.split(key)
-        lstate = learner.episode_start(core.learner, k_start)
-        a = learner.act(lstate, s, k_act).astype(core.a_pending.dtype)
+    def _start_episode(core, s, keys):
+        lstate = learner.episode_start(core.learner, keys[1])
+        a = learner.act(lstate, s, keys[0]).astype(core.a_pending.dtype)
         return core._replace(learner=lstate, s_pending=s, a_pending=a, ep_step=jnp.zeros((), jnp.int32),
                              need_reset=jnp.zeros((), bool), ep_return=jnp.zeros((), jnp.float32),
                              ep_discount=jnp.ones((), jnp.float32)), a
@@ -196,8 +195,7 @@ def control_block(
         c = state.core
         s = flat_inputs(inputs)
         started, a_start = _start_episode(c, s, ctx.key)
-        k_act = jax.random.split(ctx.key)[1]
-        a_next = learner.act(c.learner, s, k_act).astype(c.a_pending.dtype)
+        a_next = learner.act(c.learner, s, ctx.key[0]).astype(c.a_pending.dtype)
         draw = c.recorded & ~ctx.last
         core = select_tree(c.restart, started, c)
         a = jnp.where(c.restart, a_start, a_next)
@@ -216,6 +214,7 @@ def control_block(
         due=due_fn,
         fit=fit,
         act=act,
+        n_keys=2,  # one for the action, one for the episode start
         params=(f"{learner.name}, H={horizon}, "
                 + (f"fit/{n_steps_per_fit} steps" if by_steps else f"fit/{n_episodes_per_fit} eps")),
     )

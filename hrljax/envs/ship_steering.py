@@ -33,8 +33,8 @@ After each sub-step, in this order:
 3. otherwise reward ``-1``, not absorbing.
 
 The step returns the reward of the **last executed** sub-step (``-1`` for a normal step, not
-``-3``). Sub-steps after an absorbing one are not executed (masked; the loop is unrolled at trace
-time, no Python ``if`` on traced values).
+``-3``). Sub-steps after an absorbing one are not executed (a ``lax.fori_loop`` over the
+sub-steps whose updates are masked once absorbing; no Python ``if`` on traced values).
 
 ======================  ==========================  ====================================
                         small                       regular
@@ -69,7 +69,6 @@ Array = jax.Array
 
 _DOMAINS = ("small", "regular")
 _CONVENTIONS = ("nautical", "robotics")
-_SUBSTEP_LOOP = "unrolled"
 
 
 class ShipState(NamedTuple):
@@ -225,12 +224,14 @@ def ship_steering(
         del key  # deterministic dynamics
         p = params
         r = jnp.clip(jnp.reshape(action, (-1,))[0].astype(jnp.float32), -p.r_max, p.r_max)
-        carry = (state.pos.astype(jnp.float32), jnp.float32(-1.0), jnp.bool_(False))
-        if _SUBSTEP_LOOP == "fori":
-            carry = jax.lax.fori_loop(0, n_steps_action, lambda i, c: substep(r, p, c), carry)
-        else:
-            for _ in range(n_steps_action):
-                carry = substep(r, p, carry)
+        # *_like: the initial carry must vary like the inputs (e.g. inside shard_map).
+        carry = (state.pos.astype(jnp.float32), jnp.full_like(r, -1.0),
+                 jnp.zeros_like(r, dtype=jnp.bool_))
+        # A (non-unrolled) loop on purpose: its carry is materialised once per sub-step. With a
+        # Python-unrolled loop XLA:CPU fuses the whole 3-sub-step chain into every consumer of
+        # the step's outputs (each masked state field downstream needs ``absorbing``) and
+        # recomputes it there -- measured 2.5x slower for a vmapped two-level agent.
+        carry = jax.lax.fori_loop(0, n_steps_action, lambda i, c: substep(r, p, c), carry)
         pos, reward, absorbing = carry
         return pos, ShipState(pos=pos), reward, absorbing
 

@@ -348,3 +348,19 @@ def test_vmap_over_batch(naut):
                                           "nautical", F=1000.0, gs=(350, 400), ge=(450, 400))
         np.testing.assert_allclose(np.asarray(o_b[i]), s_ref, atol=1e-3)
         assert float(r_b[i]) == r_ref and bool(ab_b[i]) == ab_ref
+
+
+def test_step_is_differentiable_in_the_action(naut):
+    """Reverse-mode gradient through the sub-step loop (d x / d r), against finite differences."""
+    env, _, _ = naut
+    s0 = ShipState(jnp.array([75.0, 75.0, 0.3, 0.01], jnp.float32))
+
+    def final_x(a):
+        obs, _, _, _ = env.step(KEY, s0, jnp.reshape(a, (1,)), env.default_params)
+        return obs[0]
+
+    g = float(jax.jit(jax.grad(final_x))(jnp.float32(0.1)))
+    # x3 depends on r through theta_2 = theta_0 + dt*(thd_0 + thd_1), thd_1 = thd_0 + 0.04 (r - thd_0)
+    # => d x3 / d r = 0.6 cos(theta_2) * dt * 0.04
+    th2 = 0.3 + 0.2 * (0.01 + 0.01 + 0.04 * (0.1 - 0.01))
+    np.testing.assert_allclose(g, 0.6 * math.cos(th2) * 0.2 * 0.04, rtol=1e-4)

@@ -1,0 +1,99 @@
+"""Episodic natural actor-critic, eNAC (spec §10.3; Peters & Schaal 2008).
+
+Step-based: reads ``dataset.steps`` (scores, first states) and ``dataset.episodes`` (J_i).
+Works with any differentiable :class:`~hrljax.policies.Policy` (scores by ``jax.grad``).
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from hrljax.features import Features, constant
+from hrljax.learners.base import Array, Dataset, Learner, no_episode_info, no_episode_start
+from hrljax.learners.gpomdp import GPOMDPState, episode_indices
+from hrljax.learners.reinforce import DEFAULT_CHUNK, episode_scores, episode_sums
+from hrljax.policies import Policy
+
+
+def enac_natural_gradient(psi: Array, critic: Array, J: Array, mask: Array) -> Array:
+    """eNAC natural gradient from per-episode rows (spec §10.3).
+
+    Rows Phi_i = [psi_i, phi_c(s_{i,0})] over the valid episodes; the least-squares solution
+    ``[w; v] = pinv(Phi) J`` (minimum norm, via ``jnp.linalg.lstsq``) regresses the returns on
+    the compatible features and the critic's baseline; the natural gradient is
+    ``g~ = w`` (the first ``P = psi.shape[1]`` entries). Invalid rows (``mask = False``) are
+    zeroed, which leaves the minimum-norm solution unchanged.
+
+    Args:
+      psi: ``[E, P]`` episode score sums; critic: ``[E, C]`` critic features of each episode's
+        first state; J: ``[E]`` returns; mask: ``[E]`` valid episodes.
+    """
+    m = jnp.asarray(mask, bool)
+    phi = jnp.concatenate([psi, critic], axis=1)
+    phi = jnp.where(m[:, None], phi, 0.0)
+    J = jnp.where(m, jnp.asarray(J, jnp.float32), 0.0)
+    w = jnp.linalg.lstsq(phi, J)[0]
+    return w[: psi.shape[1]]
+
+
+def enac(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
+         critic_features: Optional[Features] = None, discount_scores: bool = False,
+         chunk: int = DEFAULT_CHUNK) -> Learner:
+    """eNAC learner (spec §10.3), step-based (``needs_steps=True``).
+
+    State :class:`~hrljax.learners.gpomdp.GPOMDPState` ``(params, opt_state)``. ``fit``:
+
+      psi_i = sum_t grad log pi(a_{i,t}|s_{i,t})   (x gamma^t with ``discount_scores``, M-RL)
+      Phi_i = [psi_i, phi_c(s_{i,0})],  [w; v] = pinv(Phi) J,  g~ = w
+
+    then ``updates, opt = optimizer.update(-g~, opt, params); params += updates`` — the natural
+    gradient g~ is handed to the optimiser as the gradient (identity metric on g~, as M-2018
+    does with its adaptive step: ``theta += sqrt(eps) g~/||g~||``). Episodes are the complete
+    own episodes of the dataset, J_i the control block's discounted returns.
+
+    Args:
+      policy: a differentiable :class:`~hrljax.policies.Policy`.
+      optimizer: any optax transformation, e.g. :func:`~hrljax.learners.adaptive.adaptive_step`.
+      gamma: the learner's own discount factor.
+      critic_features: phi_c on the control block's raw state (default: the constant 1). M-2018
+        applied it to the *policy features* of the state; here it reads the state itself.
+      discount_scores: discount the score sum (current mushroom-rl); False = M-2018/textbook.
+      chunk: step-buffer rows processed at once by the fit.
+    """
+    gamma = float(gamma)
+    phi_c = constant() if critic_features is None else critic_features
+
+    def init(key: Array) -> GPOMDPState:
+        del key
+        params = policy.init()
+        return GPOMDPState(params, optimizer.init(params))
+
+    def act(state: GPOMDPState, obs: Array, key: Array) -> Array:
+        return policy.sample(state.params, obs, key)
+
+    def fit(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
+        psi, mask, unravel = episode_scores(policy, state.params, dataset,
+                                            gamma if discount_scores else None, chunk)
+        steps = dataset.steps
+        _, ep, _, start, complete, _ = episode_indices(steps.last, dataset.n_steps)
+        first = start & complete & (ep < dataset.n_episodes)
+        critic = episode_sums(lambda s, a: phi_c(s), steps, dataset.n_steps, psi.shape[0],
+                              jnp.ones(ep.shape, jnp.float32), first, chunk)
+        g = enac_natural_gradient(psi, critic, dataset.episodes.J, mask)
+        neg_g = jax.tree_util.tree_map(lambda x: -x, unravel(g))
+        updates, opt_state = optimizer.update(neg_g, state.opt_state, state.params)
+        return GPOMDPState(optax.apply_updates(state.params, updates), opt_state)
+
+    return Learner(
+        init=init,
+        episode_start=no_episode_start,
+        act=act,
+        fit=fit,
+        episode_info=no_episode_info,
+        gamma=gamma,
+        needs_steps=True,
+        name="eNAC",
+    )

@@ -1,0 +1,108 @@
+"""Episodic relative entropy policy search, REPS (spec §10.5; Peters et al. 2010).
+
+Episode-based: reads only ``dataset.episodes``. The dual is minimised inside JAX with a fixed
+number of iterations (no scipy, no host round trip), so a fit is jit/vmap safe.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hrljax.distributions import Distribution
+from hrljax.learners.base import Array, Learner
+from hrljax.learners.rwr import masked_max, weighted_mle_learner
+from hrljax.policies import DeterministicPolicy
+
+#: Lower bound of eta (float32 machine epsilon), as in M-2018's L-BFGS-B bounds.
+ETA_MIN = float(np.finfo(np.float32).eps)
+
+
+def _moments(J: Array, mask: Array, eta: Array):
+    m = jnp.asarray(mask, bool)
+    n = jnp.maximum(jnp.sum(m), 1).astype(jnp.float32)
+    jmax = masked_max(J, m)
+    delta = jnp.where(m, jnp.asarray(J, jnp.float32) - jmax, 0.0)
+    e = jnp.where(m, jnp.exp(delta / eta), 0.0)
+    m0 = jnp.sum(e) / n
+    m1 = jnp.sum(e * delta) / n
+    return m0, m1, jmax
+
+
+def reps_dual(eta: Array, J: Array, mask: Array, eps: float) -> Array:
+    """g(eta) = eta eps + eta log((1/N) sum_i exp((J_i - J_max)/eta)) + J_max (valid rows)."""
+    m0, _, jmax = _moments(J, mask, eta)
+    return eta * eps + eta * jnp.log(m0) + jmax
+
+
+def reps_dual_grad(eta: Array, J: Array, mask: Array, eps: float) -> Array:
+    """g'(eta) = eps + log m0 - m1/(eta m0), m_k = mean_i e_i (J_i - J_max)^k,
+    e_i = exp((J_i - J_max)/eta). Equals eps - KL(p_eta || uniform) for the weights
+    p_i = e_i / sum_j e_j, so g' is increasing in eta and g'(eta*) = 0 is the KL bound."""
+    m0, m1, _ = _moments(J, mask, eta)
+    return eps + jnp.log(m0) - m1 / (eta * m0)
+
+
+def reps_eta(J: Array, mask: Array, eps: float, n_bracket: int = 32, n_bisect: int = 64) -> Array:
+    """eta* = argmin_{eta >= ETA_MIN} g(eta), by bisection on g'(eta) in log(eta).
+
+    g is convex in eta and g' increasing, from eps - log(N / #argmax J) at eta -> 0 to eps at
+    eta -> infinity; so eta* = ETA_MIN when g'(ETA_MIN) >= 0 and otherwise the root of g'. The
+    upper bracket starts at eta = 1 (M-2018's starting point) and is multiplied by 8 while
+    g' < 0 (``n_bracket`` times at most, i.e. up to 8^32); then ``n_bisect`` bisection steps
+    on [log ETA_MIN, log hi] return the upper end (g' >= 0 there). Fixed trip counts: fine
+    under jit and vmap.
+    """
+    eps = float(eps)
+
+    def gprime(log_eta):
+        return reps_dual_grad(jnp.exp(log_eta), J, mask, eps)
+
+    lo0 = jnp.log(jnp.float32(ETA_MIN))
+
+    def expand(_, hi):
+        return jnp.where(gprime(hi) < 0.0, hi + jnp.log(8.0), hi)
+
+    hi = jax.lax.fori_loop(0, n_bracket, expand, jnp.zeros((), jnp.float32))
+
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        pos = gprime(mid) >= 0.0
+        return jnp.where(pos, lo, mid), jnp.where(pos, mid, hi)
+
+    _, hi = jax.lax.fori_loop(0, n_bisect, bisect, (lo0, hi))
+    at_bound = gprime(lo0) >= 0.0
+    return jnp.where(at_bound, jnp.float32(ETA_MIN), jnp.exp(hi))
+
+
+def reps_weights(J: Array, mask: Array, eps: float, **solver) -> Array:
+    """REPS sample weights d_i = exp((J_i - J_max)/eta*) over the valid rows (0 elsewhere)."""
+    m = jnp.asarray(mask, bool)
+    eta = reps_eta(J, m, eps, **solver)
+    jmax = masked_max(J, m)
+    delta = jnp.where(m, jnp.asarray(J, jnp.float32) - jmax, 0.0)
+    return jnp.where(m, jnp.exp(delta / eta), 0.0)
+
+
+def reps(policy: DeterministicPolicy, distribution: Distribution, eps: float, gamma: float,
+         n_bracket: int = 32, n_bisect: int = 64) -> Learner:
+    """REPS learner (spec §10.5), episode-based (``needs_steps=False``).
+
+    Fit: eta* of the dual (:func:`reps_eta`), d_i = exp((J_i - J_max)/eta*), then the weighted
+    MLE of the distribution (spec §9.4). State :class:`~hrljax.learners.pgpe.PGPEState`
+    ``(rho, theta, opt_state=())``; the other functions as
+    :func:`~hrljax.learners.rwr.weighted_mle_learner` (theta drawn at each own episode start,
+    ``episode_info = theta``).
+
+    Args:
+      policy: a :class:`~hrljax.policies.DeterministicPolicy` over flat theta.
+      distribution: a :class:`~hrljax.distributions.Distribution` with ``mle``.
+      eps: the KL bound (thesis: 1.0).
+      gamma: the learner's own discount factor (the control block uses it for J_i).
+      n_bracket, n_bisect: the dual solver's fixed iteration counts.
+    """
+    eps = float(eps)
+    solver = dict(n_bracket=int(n_bracket), n_bisect=int(n_bisect))
+    return weighted_mle_learner(policy, distribution, gamma,
+                                lambda J, m: reps_weights(J, m, eps, **solver), "REPS")

@@ -1,0 +1,8 @@
+#!/usr/bin/env python
+"""Run one ship-steering campaign of the thesis; see ``--help``."""
+import sys
+
+from hrljax.experiments.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

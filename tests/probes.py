@@ -1,0 +1,83 @@
+"""Test doubles: a counter environment and a probe learner whose actions expose its state."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from hrljax.envs.base import Environment
+from hrljax.learners.base import Dataset, Learner
+
+
+class CounterState(NamedTuple):
+    t: jax.Array
+
+
+def counter_env(horizon: int = 50, absorb_at: int = -1) -> Environment:
+    """obs = [t] after t steps; reward r_t = t (the step's index, 1-based); absorbing at ``absorb_at``."""
+
+    def reset(key, params):
+        del key, params
+        return jnp.zeros((1,), jnp.float32), CounterState(jnp.zeros((), jnp.int32))
+
+    def step(key, state, action, params):
+        del key, action, params
+        t = state.t + 1
+        return t.astype(jnp.float32)[None], CounterState(t), t.astype(jnp.float32), t == absorb_at
+
+    return Environment("counter", reset, step, (), (1,), (1,), horizon, 0.5)
+
+
+class ProbeState(NamedTuple):
+    n_fits: jax.Array
+    n_starts: jax.Array
+    last_fit: Dataset  # the dataset of the latest fit
+
+
+def probe_learner(dataset_like: Dataset | None = None, gamma: float = 1.0, needs_steps: bool = True) -> Learner:
+    """act = [1000 * n_fits + n_starts]; fit stores the dataset it was given."""
+
+    def init(key):
+        del key
+        z = jnp.zeros((), jnp.int32)
+        return ProbeState(z, z, dataset_like)
+
+    def episode_start(state, key):
+        del key
+        return state._replace(n_starts=state.n_starts + 1)
+
+    def act(state, obs, key):
+        del obs, key
+        return (1000.0 * state.n_fits + state.n_starts).astype(jnp.float32)[None]
+
+    def fit(state, dataset):
+        return state._replace(n_fits=state.n_fits + 1, last_fit=dataset)
+
+    return Learner(init, episode_start, act, fit, lambda s: s.n_starts, gamma, needs_steps, "probe")
+
+
+def empty_dataset(step_capacity: int, episode_capacity: int, ds: int = 1, da: int = 1) -> Dataset:
+    from hrljax.learners.base import EpisodeTable, StepBuffer
+
+    f = jnp.zeros
+    steps = StepBuffer(f((step_capacity, ds)), f((step_capacity, da)), f((step_capacity,)), f((step_capacity, ds)),
+                       f((step_capacity,), bool), f((step_capacity,), bool))
+    return Dataset(steps, jnp.zeros((), jnp.int32), EpisodeTable(f((episode_capacity,)), f((episode_capacity,), jnp.int32)),
+                   jnp.zeros((), jnp.int32))
+
+
+def one_lane_cycle(compiled, learn: bool):
+    """A jitted single-experiment cycle, fits applied where due (mirrors the runner, no vmap)."""
+    stages = compiled.stages(learn)
+
+    def cycle(lane):
+        for st in stages:
+            if st.kind == "lane":
+                lane = st.fn(lane, jnp.ones((), bool))
+            else:
+                bs = jax.lax.cond(st.phase.due(lane.blocks[st.block]), st.phase.fit, lambda b: b, lane.blocks[st.block])
+                lane = lane._replace(blocks={**lane.blocks, st.block: bs})
+        return lane
+
+    return jax.jit(cycle)
