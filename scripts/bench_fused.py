@@ -25,11 +25,13 @@ else:
 
 Randomness: lane ``i`` starts from ``fold_in(PRNGKey(seed), i)``; its key is split once per
 step, ``(key, k_draw) = split(key)``, and the cycle's (p, K) candidates are
-``normal(k_draw, (3,))`` -- used only on cycles that draw. The episode start draws from
-``split(fold_in(...))[1]``.
+``normal(k_draw, (3,))`` -- used only on cycles that draw (an env-episode start after an
+env-last, or the cycle after a low-level episode's orphan action). The very first episode start
+draws ``normal(split(fold_in(...))[1], (3,))``.
 
-How it is made fast (all of it measured on the 2-core CPU; see ``reference_eval`` for the
-straightforward version, which gives bit-identical results and is ~5-10x slower):
+How it is made fast (all of it measured on the 2-core CPU; ``reference_eval`` is the
+straightforward version -- per-step ``jax.random.split``/``normal``, env outcome consumed in the
+same iteration -- which gives bit-identical results and runs ~1.5-1.8x slower at 100 lanes):
 
 1. **Threefry unrolled.** On CPU ``jax.random`` lowers the threefry hash as a 5-trip rolled
    ``while`` loop (one per ``split`` and per ``normal``), i.e. several tiny kernels per call.
@@ -38,14 +40,15 @@ straightforward version, which gives bit-identical results and is ~5-10x slower)
 2. **Software pipelining through the loop carry.** XLA:CPU fuses element-wise producers into
    every consumer and *recomputes* them there (``optimization_barrier`` is stripped on CPU), so
    a value such as the env's ``absorbing`` flag, which feeds every masked field, would be
-   recomputed -- three Euler sub-steps, sines, gate test -- a dozen times per step. The loop
-   carry is the one place XLA must materialise a value, so every expensive stage's result is
-   carried and consumed one iteration later: the env outcome of the current action
+   recomputed -- three Euler sub-steps, sines, gate test -- a dozen times per step (the env's
+   own sub-step ``fori_loop`` already bounds this inside the env). A loop carry is the one place
+   XLA must materialise a value, so every expensive stage's result is carried and consumed one
+   iteration later: the env outcome of the current action
    ``(obs, r, absorbing)``; the random stream as a 4-stage pipeline
    (key split -> hash -> normal transform -> use). The order of operations within a lane and
    the random numbers used are exactly those of the straightforward version.
 3. Finished lanes are masked with one ``where`` per (small) field; one env step per loop
-   iteration (unrolling the body re-creates the recomputation problem inside the body).
+   iteration, so that consecutive steps are separated by a carry too.
 
 Run ``python scripts/bench_fused.py [--lanes N] [--episodes E] [--devices D] [--check]``. With
 ``--devices 2`` the lanes are split over two XLA host devices with ``shard_map`` (each device

@@ -144,14 +144,15 @@ def discretization_block(name: str, low: Scalars, high: Scalars, n_tiles: Union[
     if not isinstance(out_of_range, int) or isinstance(out_of_range, bool):
         raise ConfigError(f"discretisation block {name!r}: out_of_range must be an int, got {out_of_range!r}")
     fixed_d = lens.pop() if lens else None
+    lo_b, hi_b = np.broadcast_arrays(low_a, high_a)
+    if np.any(hi_b <= lo_b):
+        raise ConfigError(f"discretisation block {name!r}: every high must exceed its low, got low={low_a.tolist()}, "
+                          f"high={high_a.tolist()}")
 
     def _tiling(d):
         lo = np.broadcast_to(low_a, (d,))
         hi = np.broadcast_to(high_a, (d,))
         n = np.broadcast_to(n_a, (d,)).astype(np.int64)
-        if np.any(hi <= lo):
-            raise ConfigError(f"discretisation block {name!r}: every high must exceed its low, got low={lo.tolist()}, "
-                              f"high={hi.tolist()}")
         return lo, hi, n
 
     if fixed_d is not None:

@@ -58,7 +58,8 @@ def flat(algorithm: str = "gpomdp", domain: str = "small", preset: str | Preset 
     phi = flat_features()
     if algorithm == "gpomdp":
         policy = diag_gaussian(phi, jnp.zeros((1, phi.n_features)), 0.03)
-        learner = gpomdp(policy, adaptive_step(1e-5), GAMMA, aliasing=p.gpomdp_aliasing)
+        learner = gpomdp(policy, adaptive_step(1e-5), GAMMA, aliasing=p.gpomdp_aliasing,
+                         max_episode_steps=env.horizon)
         fit_every, n_eval = 40, 40
     else:
         policy = deterministic_linear(phi, 1)

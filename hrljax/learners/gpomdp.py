@@ -4,7 +4,7 @@ Spec §10.1; Baxter & Bartlett (2001). Step-based: reads ``dataset.steps``.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -109,20 +109,120 @@ def gpomdp_gradient(scores: Array, r: Array, last: Array, n_steps: Array, gamma:
     return jnp.sum(terms, axis=0) / jnp.maximum(n_complete, 1).astype(jnp.float32)
 
 
+#: Rows of the step buffer processed at once by :func:`gpomdp_gradient_chunked`.
+DEFAULT_CHUNK = 4096
+
+
+def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, gamma: float,
+                            aliasing: bool = False, max_episode_steps: Optional[int] = None,
+                            chunk: int = DEFAULT_CHUNK) -> Array:
+    """:func:`gpomdp_gradient` computed ``chunk`` rows at a time over the valid rows only.
+
+    Same estimator and conventions (baseline over all valid rows, gradient over complete
+    episodes, N = complete episodes), but the per-row scores ``score_fn(s, a) -> [P]`` are
+    computed inside two ``while_loop`` passes over ``ceil(n_steps / chunk)`` chunks — pass 1
+    accumulates the baseline sums (and, with ``aliasing``, each episode's full score), pass 2
+    the gradient — so a fit over a ``n_episodes_per_fit * horizon`` buffer never holds
+    ``[capacity, P]`` values and costs what its valid rows cost. The score prefix psi runs
+    across chunk boundaries in the loop carry.
+
+    Args:
+      score_fn: ``score_fn(s, a) -> [P]`` flat score of one row.
+      steps: the :class:`~hrljax.learners.base.StepBuffer`; n_steps: valid rows.
+      n_episodes: static bound on the number of episodes in the buffer (the dataset's episode
+        table capacity); used only with ``aliasing``.
+      gamma, aliasing: as :func:`gpomdp_gradient`.
+      max_episode_steps: static bound T on an own episode's length (the block's horizon); the
+        baseline is a ``[T, P]`` table. Default: the buffer capacity (always safe).
+      chunk: rows per iteration.
+    """
+    capacity = steps.r.shape[0]
+    p_spec = jax.eval_shape(score_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
+                            jax.ShapeDtypeStruct(steps.a.shape[1:], steps.a.dtype))
+    P = p_spec.shape[0]
+    if capacity == 0:
+        return jnp.zeros((P,), jnp.float32)
+    T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
+    E = max(1, int(n_episodes))
+    B = max(1, min(int(chunk), capacity))
+    valid, ep, t, start, complete, n_complete = episode_indices(steps.last, n_steps)
+    disc = jnp.power(jnp.float32(gamma), t.astype(jnp.float32))
+    rho_all = jnp.where(valid, disc * jnp.where(valid, jnp.asarray(steps.r, jnp.float32), 0.0), 0.0)
+    is_end = jnp.asarray(steps.last, bool) & valid
+    n_chunks = (jnp.asarray(n_steps, jnp.int32) + B - 1) // B
+
+    def chunk_rows(k, psi_run):
+        """psi of the chunk's rows (0 outside ``take``) and the slices the passes need."""
+        first = k * B
+        lo = jnp.minimum(first, capacity - B)  # the last chunk may overlap the previous one
+        rows = lo + jnp.arange(B, dtype=jnp.int32)
+        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, lo, B)
+        take = (rows >= first) & sl(valid)
+        sc = jax.vmap(score_fn)(sl(steps.s), sl(steps.a))
+        sc = jnp.where(take[:, None], sc, 0.0)
+        st = sl(start) & take  # rows already processed never (re)start an episode
+        psi = _segmented_cumsum(sc, st)
+        cont = ~jnp.cumsum(st.astype(jnp.int32)).astype(bool)  # still in the carried episode
+        psi = psi + jnp.where(cont[:, None], psi_run[None, :], 0.0)
+        psi = jnp.where(take[:, None], psi, 0.0)
+        return psi, take, sl
+
+    zP = jnp.zeros((P,), jnp.float32)
+
+    def pass1(k, carry):
+        psi_run, num, den, psi_end = carry
+        psi, take, sl = chunk_rows(k, psi_run)
+        tt = jnp.where(take & (sl(t) < T), sl(t), T)
+        psi2 = jnp.square(psi)
+        num = num + jax.ops.segment_sum(sl(rho_all)[:, None] * psi2, tt, num_segments=T + 1)[:T]
+        den = den + jax.ops.segment_sum(psi2, tt, num_segments=T + 1)[:T]
+        if aliasing:
+            ee = jnp.where(take & sl(is_end) & (sl(ep) < E), sl(ep), E)
+            psi_end = psi_end + jax.ops.segment_sum(psi, ee, num_segments=E + 1)[:E]
+        return psi[-1], num, den, psi_end
+
+    zT = jnp.zeros((T, P), jnp.float32)
+    psi_end0 = jnp.zeros((E, P), jnp.float32) if aliasing else ()
+    _, num, den, psi_end = jax.lax.fori_loop(0, n_chunks, pass1, (zP, zT, zT, psi_end0))
+    b = num / den
+    b = jnp.where(jnp.isfinite(b), b, 0.0)  # [T, P] indexed by t
+
+    def pass2(k, carry):
+        psi_run, g = carry
+        psi, take, sl = chunk_rows(k, psi_run)
+        used = jnp.where(take & sl(complete), True, False)
+        if aliasing:
+            psi_used = psi_end[jnp.clip(sl(ep), 0, E - 1)]
+        else:
+            psi_used = psi
+        bt = b[jnp.clip(sl(t), 0, T - 1)]
+        terms = jnp.where(used[:, None], (sl(rho_all)[:, None] - bt) * psi_used, 0.0)
+        return psi[-1], g + jnp.sum(terms, axis=0)
+
+    _, g = jax.lax.fori_loop(0, n_chunks, pass2, (zP, zP))
+    return g / jnp.maximum(n_complete, 1).astype(jnp.float32)
+
+
 def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
-           aliasing: bool = False) -> Learner:
+           aliasing: bool = False, max_episode_steps: Optional[int] = None,
+           chunk: int = DEFAULT_CHUNK) -> Learner:
     """GPOMDP learner (spec §10.1), step-based (``needs_steps=True``).
 
     State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples ``policy``. ``fit``
     computes the scores grad_params log pi(a|s) of every valid row, the GPOMDP direction g of
     :func:`gpomdp_gradient` over the flattened parameter vector, and applies
     ``updates, opt = optimizer.update(-g, opt, params); params += updates`` (maximising).
+    The fit computes g with :func:`gpomdp_gradient_chunked` (same value, bounded memory).
 
     Args:
       policy: a differentiable :class:`~hrljax.policies.Policy`.
       optimizer: any optax transformation, e.g. :func:`~hrljax.learners.adaptive.adaptive_step`.
       gamma: the learner's own discount factor.
       aliasing: M-2018 estimator (full-episode score at every step), as in the thesis runs.
+      max_episode_steps: bound on an own episode's length (the control block's horizon), the
+        size of the baseline table; default the step-buffer capacity (always safe).
+      chunk: step-buffer rows whose scores are computed at once (the fit visits only the
+        valid rows, see :func:`gpomdp_gradient_chunked`).
     """
     gamma = float(gamma)
 
@@ -141,8 +241,8 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
         def flat_score(s, a):
             return jax.grad(lambda p: policy.log_prob(unravel(p), s, a))(flat)
 
-        scores = jax.vmap(flat_score)(steps.s, steps.a)
-        g = gpomdp_gradient(scores, steps.r, steps.last, dataset.n_steps, gamma, aliasing)
+        g = gpomdp_gradient_chunked(flat_score, steps, dataset.n_steps, dataset.episodes.J.shape[0],
+                                    gamma, aliasing, max_episode_steps, chunk)
         neg_g = jax.tree_util.tree_map(lambda x: -x, unravel(g))
         updates, opt_state = optimizer.update(neg_g, state.opt_state, state.params)
         return GPOMDPState(optax.apply_updates(state.params, updates), opt_state)

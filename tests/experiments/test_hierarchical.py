@@ -1,0 +1,119 @@
+"""The thesis's H-PGPE agent end to end: lane equivalence, learning, the CLI's outputs and errors."""
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from hrljax import Runner, compile_diagram
+from hrljax.experiments import experiment
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@pytest.fixture(scope="module")
+def hpgpe():
+    exp = experiment("h-pgpe", "small")
+    return exp, compile_diagram(exp.diagram, exp.env)
+
+
+def schedule(runner, epochs=2, learn=30, evaluate=5):
+    state = runner.init()
+    Js, Ls = [], []
+    state, m = runner.evaluate(state, evaluate)
+    Js.append(np.asarray(m.J)), Ls.append(np.asarray(m.L))
+    for _ in range(epochs):
+        state, _ = runner.learn(state, learn)
+        state, m = runner.evaluate(state, evaluate)
+        Js.append(np.asarray(m.J)), Ls.append(np.asarray(m.L))
+    return state, np.stack(Js, 1), np.stack(Ls, 1)
+
+
+@pytest.fixture(scope="module")
+def four_lanes(hpgpe):
+    _, compiled = hpgpe
+    return schedule(Runner(compiled, 4, seed=3))
+
+
+def test_experiment_k_of_a_batch_equals_a_batch_of_one_started_at_k(hpgpe, four_lanes):
+    _, compiled = hpgpe
+    state4, J4, L4 = four_lanes
+    state1, J1, L1 = schedule(Runner(compiled, 1, seed=3, first_experiment=2))
+    np.testing.assert_allclose(J1[0], J4[2], rtol=1e-5, atol=1e-4)
+    np.testing.assert_array_equal(L1[0], L4[2])
+    w4 = np.asarray(state4.blocks["high"].core.learner.params.W)[2]
+    w1 = np.asarray(state1.blocks["high"].core.learner.params.W)[0]
+    np.testing.assert_allclose(w1, w4, rtol=1e-5)
+    # and the experiments of the batch are really different from each other
+    assert len({tuple(np.round(row, 3)) for row in J4}) > 1
+
+
+def test_fits_happen_on_schedule(four_lanes):
+    state, _, _ = four_lanes
+    # 2 learning runs x 30 env episodes, high fits every 20 episodes -> 1 fit per run (partial batches dropped)
+    np.testing.assert_array_equal(np.asarray(state.blocks["high"].core.n_fits), [2, 2, 2, 2])
+    assert np.all(np.asarray(state.blocks["low"].core.n_fits) > 0)
+
+
+def test_h_pgpe_learns(hpgpe):
+    _, compiled = hpgpe
+    _, J, L = schedule(Runner(compiled, 4, seed=0), epochs=2, learn=200, evaluate=20)
+    assert J[:, 0].mean() == pytest.approx(-100.0, abs=0.5)  # untrained: the ship leaves the map
+    assert J[:, -1].mean() > J[:, 0].mean() + 3.0
+    assert L[:, -1].mean() > L[:, 0].mean()  # first it learns to stay in the map (thesis §5.4)
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "ship_steering.py"), *args],
+                          capture_output=True, text=True, cwd=cwd)
+
+
+def test_cli_writes_metrics_summary_and_figures(tmp_path):
+    out = tmp_path / "res"
+    r = run_cli("--experiments", "2", "--epochs", "1", "--learn-episodes", "10", "--eval-episodes", "3",
+                "--seed", "5", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    d = out / "h-pgpe-small"
+    m = np.load(d / "metrics.npz")
+    assert m["J"].shape == (2, 2) and m["L"].shape == (2, 2) and m["J"].dtype == np.float32
+    s = json.loads((d / "summary.json").read_text())
+    for key in ("algorithm", "domain", "experiments", "first_experiment", "epochs", "seed", "wall_s", "compile_s",
+                "lane_steps", "J_mean", "L_mean"):
+        assert key in s
+    assert s["experiments"] == 2 and s["seed"] == 5 and len(s["J_mean"]) == 2
+    assert s["lane_steps"] > 0
+    assert (d / "J.png").stat().st_size > 1000 and (d / "L.png").stat().st_size > 1000
+    np.testing.assert_allclose(s["J_mean"], m["J"].mean(0), rtol=1e-5)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--algorithm", "q-pgpe"], "unknown --algorithm"),
+    (["--domain", "huge"], "unknown --domain"),
+    (["--experiments", "0"], "--experiments must be >= 1"),
+    (["--epochs", "-1"], "--epochs must be >= 0"),
+    (["--first-experiment", "-3"], "--first-experiment must be >= 0"),
+    (["--experiments", "many"], "invalid int value"),
+])
+def test_cli_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, args, words):
+    out = tmp_path / "never"
+    r = run_cli(*args, "--out", str(out))
+    assert r.returncode == 2
+    assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_cli_unwritable_out_exits_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    r = run_cli("--out", str(blocker / "sub"))
+    assert r.returncode == 2 and "cannot be written" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_cli_help_explains_every_option():
+    r = run_cli("--help")
+    assert r.returncode == 0
+    for opt in ("--algorithm", "--domain", "--experiments", "--epochs", "--seed", "--first-experiment", "--out"):
+        assert opt in r.stdout

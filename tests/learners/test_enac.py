@@ -1,0 +1,100 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from hrljax import features as F
+from hrljax.learners import Dataset, EpisodeTable, StepBuffer, adaptive_step, enac
+from hrljax.policies import diag_gaussian
+
+GAMMA = 0.9
+CAP = 16
+E_CAP = 8
+# 6 own episodes (1-D obs, 1-D action) of lengths 2, 3, 1, 2, 3, 1; rows 12.. are garbage.
+EPISODES = [
+    [([0.5], [0.3], 1.0), ([1.5], [-0.4], -0.5)],
+    [([-1.0], [1.2], 0.25), ([0.2], [0.0], 2.0), ([2.0], [0.7], -1.0)],
+    [([0.8], [-0.9], 0.5)],
+    [([-0.3], [0.2], -2.0), ([1.1], [0.5], 0.75)],
+    [([0.1], [-1.4], 1.5), ([-0.6], [0.9], 0.0), ([0.4], [0.3], -0.25)],
+    [([1.7], [0.6], 3.0)],
+]
+PHI = F.polynomial([[0], [1]])
+W0 = np.array([[0.2, -0.5]], np.float32)
+STD0 = np.array([0.8], np.float32)
+
+
+def _returns():
+    return np.array([sum(GAMMA ** t * r for t, (_, _, r) in enumerate(ep)) for ep in EPISODES])
+
+
+def _dataset():
+    s, a, r, last = [], [], [], []
+    for ep in EPISODES:
+        for k, (si, ai, ri) in enumerate(ep):
+            s.append(si), a.append(ai), r.append(ri), last.append(k == len(ep) - 1)
+    n = len(s)
+    for _ in range(CAP - n):
+        s.append([np.nan]), a.append([np.nan]), r.append(np.nan), last.append(True)
+    steps = StepBuffer(jnp.asarray(s, jnp.float32), jnp.asarray(a, jnp.float32), jnp.asarray(r, jnp.float32),
+                       jnp.zeros((CAP, 1), jnp.float32), jnp.zeros((CAP,), bool), jnp.asarray(last))
+    J = np.full((E_CAP,), np.nan, np.float32)
+    J[:len(EPISODES)] = _returns()
+    return Dataset(steps, jnp.int32(n), EpisodeTable(jnp.asarray(J), ()), jnp.int32(len(EPISODES)))
+
+
+def _np_natural_gradient(critic, discount):
+    W, std = W0.astype(np.float64), STD0.astype(np.float64)
+    rows = []
+    for ep in EPISODES:
+        psi = np.zeros(3)
+        for t, (s, a, _) in enumerate(ep):
+            phi = np.array([1.0, s[0]])
+            diff = np.asarray(a, np.float64) - W @ phi
+            sc = np.concatenate([np.outer(diff / std ** 2, phi).ravel(), -1.0 / std + diff ** 2 / std ** 3])
+            psi += (GAMMA ** t if discount else 1.0) * sc
+        c = np.array([1.0]) if critic is None else np.array([1.0, ep[0][0][0]])
+        rows.append(np.concatenate([psi, c]))
+    w = np.linalg.pinv(np.array(rows)) @ _returns()
+    return w[:3]
+
+
+@pytest.mark.parametrize("critic,discount,opt", [(None, False, "sgd"), (None, False, "adaptive"),
+                                                 ("poly", False, "sgd"), (None, True, "sgd")])
+def test_one_update_matches_numpy(critic, discount, opt):
+    eps = 0.3
+    tx = optax.sgd(1.0) if opt == "sgd" else adaptive_step(eps)
+    learner = enac(diag_gaussian(PHI, W0, STD0), tx, GAMMA,
+                   critic_features=None if critic is None else PHI, discount_scores=discount, chunk=5)
+    assert learner.needs_steps
+    state = learner.init(jax.random.PRNGKey(0))
+    new = jax.jit(learner.fit)(state, _dataset())
+    g = _np_natural_gradient(critic, discount)
+    if opt == "adaptive":
+        g = np.sqrt(eps) * g / np.linalg.norm(g)
+    got = np.concatenate([(np.asarray(new.params.W, np.float64) - W0).ravel(),
+                          np.asarray(new.params.std, np.float64) - STD0])
+    assert np.linalg.norm(got - g) <= 1e-5 * np.linalg.norm(g), (got, g)
+
+
+def test_improves_on_one_step_bandit():
+    """a ~ N(w, sigma), J = -(a - 2)^2 per one-step episode: w moves to 2 (4 seeds vmapped)."""
+    n_eps = 16
+    learner = enac(diag_gaussian(F.constant(), [[0.0]], [1.0]), adaptive_step(0.01), 1.0)
+
+    def run(key):
+        def one_fit(state, key):
+            keys = jax.random.split(key, n_eps)
+            a = jax.vmap(lambda k: learner.act(state, jnp.zeros((1,)), k))(keys)
+            r = -jnp.square(a[:, 0] - 2.0)
+            steps = StepBuffer(jnp.zeros((n_eps, 1)), a, r, jnp.zeros((n_eps, 1)),
+                               jnp.ones((n_eps,), bool), jnp.ones((n_eps,), bool))
+            data = Dataset(steps, jnp.int32(n_eps), EpisodeTable(r, ()), jnp.int32(n_eps))
+            return learner.fit(state, data), None
+
+        state, _ = jax.lax.scan(one_fit, learner.init(key), jax.random.split(key, 60))
+        return state.params.W[0, 0]
+
+    w = np.asarray(jax.jit(jax.vmap(run))(jax.random.split(jax.random.PRNGKey(1), 4)))
+    assert np.all(np.abs(w - 2.0) < 0.5), w
