@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import mask_inactive, restore_data, strip_data
+from hrljax.blocks.base import restore_data, strip_data
 from hrljax.compile import CompiledDiagram, LaneState
 
 
@@ -147,12 +147,6 @@ def make_run(compiled: CompiledDiagram, learn: bool):
         return c.lanes, RunMetrics(c.J_sum / denom, c.L_sum / denom, c.steps, c.done)
 
     return run
-
-
-def _select_lane(pred, new: LaneState, old: LaneState) -> LaneState:
-    blocks = {n: mask_inactive(pred, new.blocks[n], old.blocks[n]) for n in new.blocks}
-    rest = jax.tree_util.tree_map(lambda a, b: jnp.where(pred, a, b), new._replace(blocks={}), old._replace(blocks={}))
-    return rest._replace(blocks=blocks)
 
 
 class Runner:

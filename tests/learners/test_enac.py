@@ -9,17 +9,24 @@ from hrljax.learners import Dataset, EpisodeTable, StepBuffer, adaptive_step, en
 from hrljax.policies import diag_gaussian
 
 GAMMA = 0.9
-CAP = 16
-E_CAP = 8
-# 6 own episodes (1-D obs, 1-D action) of lengths 2, 3, 1, 2, 3, 1; rows 12.. are garbage.
-EPISODES = [
-    [([0.5], [0.3], 1.0), ([1.5], [-0.4], -0.5)],
-    [([-1.0], [1.2], 0.25), ([0.2], [0.0], 2.0), ([2.0], [0.7], -1.0)],
-    [([0.8], [-0.9], 0.5)],
-    [([-0.3], [0.2], -2.0), ([1.1], [0.5], 0.75)],
-    [([0.1], [-1.4], 1.5), ([-0.6], [0.9], 0.0), ([0.4], [0.3], -0.25)],
-    [([1.7], [0.6], 3.0)],
-]
+CAP = 32
+E_CAP = 14
+
+
+def _episodes(seed=7, n=12):
+    """12 own episodes of 1-3 steps (1-D obs and action), from a fixed generator: a hand-made
+    dataset whose regression matrix is well conditioned (cond ~ 5) so that float32 is exact to
+    ~1e-6."""
+    rng = np.random.default_rng(seed)
+    eps = []
+    for _ in range(n):
+        length = int(rng.integers(1, 4))
+        eps.append([([float(rng.uniform(-1.5, 1.5))], [float(rng.normal())], float(rng.normal()))
+                    for _ in range(length)])
+    return eps
+
+
+EPISODES = _episodes()
 PHI = F.polynomial([[0], [1]])
 W0 = np.array([[0.2, -0.5]], np.float32)
 STD0 = np.array([0.8], np.float32)
