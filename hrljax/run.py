@@ -10,14 +10,41 @@ of a batch equals a batch of one started at ``first_experiment = k``.
 """
 from __future__ import annotations
 
+import math
 import time
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from hrljax.blocks.base import restore_data, strip_data
+from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
+
+
+class Recording(NamedTuple):
+    """What a run records besides its metrics, when asked (nothing by default).
+
+    Attributes:
+      trajectory_experiments: local indices (within the batch) of the experiments whose
+        trajectories are recorded.
+      trajectory_episodes: how many of the run's last episodes are recorded.
+      trajectory_every: keep every ``n``-th observation (the reset observation first).
+      trajectory_max_steps: episode steps covered (longer episodes are cut).
+      fit_params: ``{block name: fn(learner_state) -> 1-D array}`` recorded after each fit.
+      max_fits: fits recorded per block and run (later ones are dropped).
+    """
+
+    trajectory_experiments: tuple = ()
+    trajectory_episodes: int = 5
+    trajectory_every: int = 4
+    trajectory_max_steps: int = 5000
+    fit_params: dict = {}
+    max_fits: int = 64
+
+    @property
+    def trajectory_points(self) -> int:
+        return math.ceil(self.trajectory_max_steps / self.trajectory_every) + 1
 
 
 class RunMetrics(NamedTuple):
@@ -25,13 +52,17 @@ class RunMetrics(NamedTuple):
 
     ``J`` is the mean over the run's episodes of the env discounted return
     ``sum_t gamma^t r_t`` (env gamma, t from 0); ``L`` the mean episode length in env steps;
-    ``lane_steps`` the env steps executed; ``episodes`` the episodes completed.
+    ``lane_steps`` the env steps executed; ``episodes`` the episodes completed. With a
+    :class:`Recording`: ``trajectories`` ``[recorded experiments, episodes, points, obs_dim]``
+    (NaN-padded) and ``fit_params`` ``{block: [experiments, max_fits, d]}`` (NaN-padded).
     """
 
     J: jax.Array
     L: jax.Array
     lane_steps: jax.Array
     episodes: jax.Array
+    trajectories: jax.Array
+    fit_params: dict
 
 
 class _Loop(NamedTuple):
@@ -43,6 +74,8 @@ class _Loop(NamedTuple):
     disc: jax.Array
     length: jax.Array
     steps: jax.Array
+    traj: jax.Array
+    fits: dict  # block -> (history [B, max_fits, d], count [B])
 
 
 def experiment_keys(seed: int, first_experiment: int, n_experiments: int) -> jax.Array:
@@ -52,12 +85,21 @@ def experiment_keys(seed: int, first_experiment: int, n_experiments: int) -> jax
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
 
 
-def make_run(compiled: CompiledDiagram, learn: bool):
+def _learner_of(block_state):
+    core = getattr(block_state, "core", None)
+    return getattr(core, "learner", block_state)
+
+
+def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recording()):
     """``run(lanes, n_episodes) -> (lanes, RunMetrics)`` over a batch of lanes (not jitted)."""
     stages = compiled.stages(learn)
     gamma = compiled.env.gamma
+    rec_fit: dict = dict(record.fit_params) if learn else {}
+    exps = jnp.asarray(record.trajectory_experiments, jnp.int32)
+    n_rec, n_keep, every, n_points = (len(record.trajectory_experiments), record.trajectory_episodes,
+                                      record.trajectory_every, record.trajectory_points)
 
-    def fit_stage(lanes: LaneState, name: str, phase) -> LaneState:
+    def fit_stage(lanes: LaneState, fits: dict, name: str, phase):
         """Fit ``name`` in the lanes that are due, one lane at a time.
 
         Under vmap, a per-lane ``cond`` computes the fit in every lane at every step, and even a
@@ -68,28 +110,35 @@ def make_run(compiled: CompiledDiagram, learn: bool):
         """
         bs = lanes.blocks[name]
         due = jax.vmap(phase.due)(bs)
+        hist = fits.get(name)
 
         def fit_one(carry):
-            bs, due = carry
+            bs, due, hist = carry
             i = jnp.argmax(due)
             one = jax.tree_util.tree_map(lambda x: x[i], bs)
             fitted = phase.fit(one)
             small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), strip_data(bs), strip_data(fitted))
-            return restore_data(small, bs), due.at[i].set(False)
+            if hist is not None:
+                values, count = hist
+                row = jnp.ravel(rec_fit[name](_learner_of(fitted))).astype(jnp.float32)
+                hist = (values.at[i, count[i]].set(row, mode="drop"), count.at[i].add(1))
+            return restore_data(small, bs), due.at[i].set(False), hist
 
-        def fit_due(bs):
-            return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, (bs, due))[0]
+        def fit_due(carry):
+            return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, carry)
 
-        bs = jax.lax.cond(jnp.any(due), fit_due, lambda b: b, bs)
-        return lanes._replace(blocks={**lanes.blocks, name: bs})
+        bs, _, hist = jax.lax.cond(jnp.any(due), fit_due, lambda c: c, (bs, due, hist))
+        if hist is not None:
+            fits = {**fits, name: hist}
+        return lanes._replace(blocks={**lanes.blocks, name: bs}), fits
 
-    def cycle(lanes: LaneState, active) -> LaneState:
+    def cycle(lanes: LaneState, fits: dict, active):
         for st in stages:
             if st.kind == "lane":
                 lanes = jax.vmap(st.fn)(lanes, active)
             else:
-                lanes = fit_stage(lanes, st.block, st.phase)
-        return lanes
+                lanes, fits = fit_stage(lanes, fits, st.block, st.phase)
+        return lanes, fits
 
     def reset_all(lanes: LaneState) -> LaneState:
         return jax.vmap(compiled.reset)(lanes)
@@ -98,8 +147,9 @@ def make_run(compiled: CompiledDiagram, learn: bool):
         """Start a new episode in the lanes ``which``, one lane at a time.
 
         Episodes end in a few lanes per cycle; computing every lane's reset at every cycle (as a
-        vmapped reset + select would) costs as much as the cycle itself.
+        vmapped reset + select would) costs more than visiting those few lanes.
         """
+
         def reset_one(carry):
             small, which = carry
             i = jnp.argmax(which)
@@ -114,37 +164,59 @@ def make_run(compiled: CompiledDiagram, learn: bool):
 
         return jax.lax.cond(jnp.any(which), reset_due, lambda l: l, lanes)
 
+    def record_obs(traj, lanes, episode, t, mask, n_episodes):
+        """Write the current observation of the recorded experiments (episode ``episode``, step ``t``)."""
+        if n_rec == 0:
+            return traj
+        obs = lanes.blocks[STATE].output[exps]
+        k = episode[exps] - (n_episodes - n_keep)
+        j = t[exps] // every
+        ok = mask[exps] & (k >= 0) & (t[exps] % every == 0) & (j < n_points)
+        return traj.at[jnp.arange(n_rec), jnp.where(ok, k, n_keep), j].set(obs, mode="drop")
+
     def run(lanes: LaneState, n_episodes):
         n_episodes = jnp.asarray(n_episodes, jnp.int32)
         n = lanes.t.shape[0]
         lanes = jax.vmap(compiled.begin_run)(lanes)
         lanes = reset_all(lanes)
         zf, zi = jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32)
-        loop = _Loop(lanes, zi, zf, zf, zf, zf + 1.0, zi, zi)
+        obs_dim = lanes.blocks[STATE].output.shape[-1]
+        traj = jnp.full((n_rec, n_keep, n_points, obs_dim), jnp.nan, jnp.float32)
+        traj = record_obs(traj, lanes, zi, zi, jnp.ones((n,), bool), n_episodes)
+        fits = {}
+        for name, fn in rec_fit.items():
+            d = jax.eval_shape(lambda b: jnp.ravel(fn(_learner_of(b))), jax.tree_util.tree_map(lambda x: x[0],
+                               lanes.blocks[name])).shape[0]
+            fits[name] = (jnp.full((n, record.max_fits, d), jnp.nan, jnp.float32), zi)
+        loop = _Loop(lanes, zi, zf, zf, zf, zf + 1.0, zi, zi, traj, fits)
 
         def cond(c):
             return jnp.any(c.done < n_episodes)
 
         def body(c):
             active = c.done < n_episodes
-            lanes = cycle(c.lanes, active)
+            lanes, fits = cycle(c.lanes, c.fits, active)
             ret = c.ret + jnp.where(active, c.disc * lanes.reward, 0.0)
             disc = jnp.where(active, c.disc * gamma, c.disc)
             length = c.length + active.astype(jnp.int32)
+            traj = record_obs(c.traj, lanes, c.done, length, active, n_episodes)
             ended = active & lanes.last
             done = c.done + ended.astype(jnp.int32)
-            lanes = reset_where(lanes, ended & (done < n_episodes))
+            restart = ended & (done < n_episodes)
+            lanes = reset_where(lanes, restart)
+            traj = record_obs(traj, lanes, done, jnp.zeros_like(length), restart, n_episodes)
             return _Loop(
                 lanes, done,
                 c.J_sum + jnp.where(ended, ret, 0.0),
                 c.L_sum + jnp.where(ended, length, 0).astype(jnp.float32),
                 jnp.where(ended, 0.0, ret), jnp.where(ended, 1.0, disc), jnp.where(ended, 0, length),
-                c.steps + active.astype(jnp.int32),
+                c.steps + active.astype(jnp.int32), traj, fits,
             )
 
         c = jax.lax.while_loop(cond, body, loop)
         denom = jnp.maximum(c.done, 1).astype(jnp.float32)
-        return c.lanes, RunMetrics(c.J_sum / denom, c.L_sum / denom, c.steps, c.done)
+        fit_params = {name: values for name, (values, _) in c.fits.items()}
+        return c.lanes, RunMetrics(c.J_sum / denom, c.L_sum / denom, c.steps, c.done, c.traj, fit_params)
 
     return run
 
@@ -154,21 +226,33 @@ class Runner:
 
     ``init()`` creates every experiment's state; ``learn(state, n)`` and ``evaluate(state, n)``
     run ``n`` env episodes per experiment with learning on / off (evaluation still samples the
-    stochastic policies, as in the thesis). Both are jitted once and reused.
+    stochastic policies, as in the thesis). Both are jitted once and reused. ``record`` asks for
+    trajectories (evaluation and learning runs) and per-fit parameters (learning runs).
     """
 
-    def __init__(self, compiled: CompiledDiagram, n_experiments: int, seed: int = 0, first_experiment: int = 0):
+    def __init__(self, compiled: CompiledDiagram, n_experiments: int, seed: int = 0, first_experiment: int = 0,
+                 record: Recording = Recording()):
         if n_experiments < 1:
             raise ValueError(f"n_experiments must be >= 1, got {n_experiments}")
         if first_experiment < 0:
             raise ValueError(f"first_experiment must be >= 0, got {first_experiment}")
+        for i in record.trajectory_experiments:
+            if not 0 <= i < n_experiments:
+                raise ValueError(f"Recording.trajectory_experiments: {i} is not an experiment of this batch "
+                                 f"(0..{n_experiments - 1})")
+        for name in record.fit_params:
+            if name not in compiled.diagram.blocks:
+                raise ValueError(f"Recording.fit_params: no block named {name!r} in the diagram")
+        if record.trajectory_every < 1 or record.trajectory_episodes < 1 or record.max_fits < 1:
+            raise ValueError("Recording: trajectory_every, trajectory_episodes and max_fits must be >= 1")
         self.compiled = compiled
         self.n_experiments = n_experiments
         self.seed = seed
         self.first_experiment = first_experiment
+        self.record = record
         self._init = jax.jit(jax.vmap(compiled.init))
-        self._learn = jax.jit(make_run(compiled, learn=True))
-        self._evaluate = jax.jit(make_run(compiled, learn=False))
+        self._learn = jax.jit(make_run(compiled, learn=True, record=record))
+        self._evaluate = jax.jit(make_run(compiled, learn=False, record=record))
         self.compile_s = 0.0
 
     def init(self) -> LaneState:
