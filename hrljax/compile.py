@@ -5,6 +5,11 @@
 here with the block's name, never inside XLA), and returns a :class:`CompiledDiagram` whose
 functions are straight-line JAX code: the Python loop over blocks runs at trace time only.
 
+Blocks inside a selector live in their selector's state (``states[selector].inner[name]``, see
+:func:`lookup`): the compiler reads their outputs and alarms from there for any block connected
+to them, and hands the selector, in ``ctx.inner``, the rewards and alarms its inner blocks
+receive from outside it (:class:`~hrljax.blocks.base.InnerContext`).
+
 One cycle (spec §4.3) is cut into *stages* at every control block's fit: a lane stage is
 per-experiment code (the runner vmaps it), a fit stage runs a control block's fit over all
 experiments at once, and only when at least one experiment is due (design.md, "The vmap trap").
@@ -143,6 +148,12 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         for inner in blocks[name].inner:
             ispec = spec.inner[inner.name]
             out_specs[inner.name] = jax.ShapeDtypeStruct(ispec.output.shape, ispec.output.dtype)
+    for dst in diagram.all_blocks():
+        src = diagram.reward_source(dst)
+        if src is not None and out_specs[src].size == 0:
+            raise ShapeError(f"reward connection {src!r} -> {dst!r}: {src!r} outputs an empty array "
+                             f"{tuple(out_specs[src].shape)}, but a reward is the first element of its source's "
+                             f"output; connect a block with at least one output element")
     action_spec = out_specs[sink]
     if tuple(action_spec.shape) != tuple(env.action_shape):
         raise ActionShapeError(f"block {sink!r} produces the env action with shape {tuple(action_spec.shape)}, but "

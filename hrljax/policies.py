@@ -211,10 +211,13 @@ class QPolicy(NamedTuple):
     probs: Callable[[Array, Array], Array]
 
 
+def _argmax_random_ties(q: Array, u: Array) -> Array:
+    return jnp.argmax(jnp.where(q >= jnp.max(q), u, -1.0)).astype(jnp.int32)
+
+
 def greedy_action(q: Array, key: Array) -> Array:
     """argmax_a q[a] with a uniformly random choice among ties (int32 scalar)."""
-    u = jax.random.uniform(key, q.shape)
-    return jnp.argmax(jnp.where(q >= jnp.max(q), u, -1.0)).astype(jnp.int32)
+    return _argmax_random_ties(q, jax.random.uniform(key, q.shape))
 
 
 def epsilon_greedy(epsilon) -> QPolicy:
@@ -229,10 +232,10 @@ def epsilon_greedy(epsilon) -> QPolicy:
     eps_fn = as_schedule(epsilon)
 
     def sample(q: Array, key: Array, count: Array) -> Array:
-        k_explore, k_rand, k_tie = jax.random.split(key, 3)
-        explore = jax.random.uniform(k_explore) < eps_fn(count)
-        rand = jax.random.randint(k_rand, (), 0, q.shape[0], jnp.int32)
-        return jnp.where(explore, rand, greedy_action(q, k_tie))
+        n = q.shape[0]
+        u = jax.random.uniform(key, (n + 2,))  # explore?, uniform action, tie breaks
+        rand = jnp.minimum(jnp.floor(u[1] * n), n - 1).astype(jnp.int32)
+        return jnp.where(u[0] < eps_fn(count), rand, _argmax_random_ties(q, u[2:]))
 
     def probs(q: Array, count: Array) -> Array:
         eps = eps_fn(count)

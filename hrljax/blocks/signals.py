@@ -118,12 +118,14 @@ def discretization_block(name: str, low: Scalars, high: Scalars, n_tiles: Union[
 
     One rectangular tiling over the first ``D`` components ``x_i`` of the inputs, with ranges
     ``[low_i, high_i)`` and ``N_i`` tiles per dimension (scalars are broadcast; ``D`` is the
-    length of the longest of ``low``, ``high``, ``n_tiles``, or the input size when all three
-    are scalars). If ``low_i <= x_i < high_i`` for every ``i``:
+    length of whichever of ``low``, ``high``, ``n_tiles`` are sequences, or the input size when
+    all three are scalars). If ``low_i <= x_i < high_i`` for every ``i``:
 
         index = sum_i floor(N_i (x_i - low_i) / (high_i - low_i)) * prod_{j<i} N_j
 
-    (first dimension fastest), an integer in ``[0, prod N_i)``. Outside the range the output is
+    (first dimension fastest), an integer in ``[0, prod N_i)``. Give ``low``/``high``/``n_tiles``
+as sequences (``[-3.0], [3.0], [4]``) to fix ``D`` statically, so that the index range is known
+when the diagram is checked. Outside the range the output is
     ``out_of_range`` (default ``-1``; the original outputs ``[None]``). Reset computes the index
     unconditionally, a step only when accepted (function-block rules); the alarm is always low.
 
@@ -137,7 +139,7 @@ def discretization_block(name: str, low: Scalars, high: Scalars, n_tiles: Union[
     n_a = np.atleast_1d(np.asarray(n_tiles))
     if not np.issubdtype(n_a.dtype, np.integer) or np.any(n_a <= 0):
         raise ConfigError(f"discretisation block {name!r}: n_tiles must be positive integers, got {n_tiles!r}")
-    lens = {a.size for a in (low_a, high_a, n_a) if a.size > 1}
+    lens = {np.size(v) for v in (low, high, n_tiles) if np.ndim(v) > 0}
     if len(lens) > 1:
         raise ConfigError(f"discretisation block {name!r}: low, high and n_tiles have different lengths "
                           f"{low_a.size}, {high_a.size}, {n_a.size}; give scalars or one length")
@@ -169,9 +171,11 @@ def discretization_block(name: str, low: Scalars, high: Scalars, n_tiles: Union[
         mult = np.concatenate([[1], np.cumprod(n)[:-1]]).astype(np.int32)
         x = flat_inputs(inputs)[:d]
         lo32, hi32 = jnp.asarray(lo, jnp.float32), jnp.asarray(hi, jnp.float32)
-        n32 = jnp.asarray(n, jnp.float32)
+        # N / (high - low) in float64, then float32: a multiplication, because XLA rewrites a division
+        # by a constant as a multiplication by its reciprocal under jit, so jit and eager would differ
+        scale32 = jnp.asarray(n / (hi - lo), jnp.float32)
         inside = jnp.all((x >= lo32) & (x < hi32))
-        per_dim = jnp.floor(n32 * (x - lo32) / (hi32 - lo32)).astype(jnp.int32)
+        per_dim = jnp.floor((x - lo32) * scale32).astype(jnp.int32)
         per_dim = jnp.clip(per_dim, 0, jnp.asarray(n - 1, jnp.int32))  # float rounding just below high
         idx = jnp.sum(per_dim * jnp.asarray(mult))
         return jnp.reshape(jnp.where(inside, idx, out_of_range).astype(jnp.int32), (1,))

@@ -203,7 +203,9 @@ def ship_steering(
         else:
             nx, ny = x + vdt * jnp.cos(th), y + vdt * jnp.sin(th)
         nth = wrap_angle(th + p.dt * thd)
-        nthd = thd + p.dt * (r - thd) / p.T
+        # dt/T first: a division by the constant T compiles differently in XLA's scalar and
+        # vectorised code (1 ulp), which would make an experiment depend on the batch size.
+        nthd = thd + (p.dt / p.T) * (r - thd)
         out = (nx < 0) | (nx > p.field_size) | (ny < 0) | (ny > p.field_size)
         if clip_position:
             sx = jnp.where(out, jnp.clip(nx, 0.0, p.field_size), nx)

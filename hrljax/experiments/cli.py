@@ -16,6 +16,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from hrljax.checkpoint import write_npz
 from hrljax.experiments.presets import PRESETS
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
 
@@ -96,8 +97,12 @@ def save_results(res, exp, args, target: str) -> None:
     parent = os.path.dirname(os.path.abspath(target))
     tmp = tempfile.mkdtemp(prefix=".tmp-", dir=parent)
     try:
-        np.savez(os.path.join(tmp, "metrics.npz"), J=res.J.astype(np.float32), L=res.L.astype(np.float32))
+        write_npz(os.path.join(tmp, "metrics.npz"), {"J": res.J.astype(np.float32), "L": res.L.astype(np.float32)})
         finite = np.all(np.isfinite(res.J), axis=1) & np.all(np.isfinite(res.L), axis=1)
+        if getattr(res, "diverged", None) is not None:  # NaN/inf parameters, even where J stayed finite
+            finite &= ~np.asarray(res.diverged, bool)
+        if getattr(res, "records", None):
+            write_npz(os.path.join(tmp, "records.npz"), res.records)
         summary = {
             "algorithm": args.algorithm, "domain": args.domain, "preset": exp.preset,
             "experiments": args.experiments, "first_experiment": args.first_experiment,
@@ -114,7 +119,7 @@ def save_results(res, exp, args, target: str) -> None:
         with open(os.path.join(tmp, "summary.json"), "w") as f:
             json.dump(summary, f, indent=2)
         label = f"{args.algorithm} ({args.domain}, {exp.preset})"
-        plot_run(res.J, res.L, label, tmp)
+        plot_run(res.J[finite], res.L[finite], label, tmp)
         draw = getattr(exp.diagram, "draw", None)
         if draw is not None:
             draw(os.path.join(tmp, "diagram.png"))

@@ -1,23 +1,63 @@
 """The thesis protocol (spec §11.1): evaluate, then ``epochs`` x (learn, evaluate).
 
 Every experiment runs inside one jitted ``learn`` and one jitted ``evaluate`` program (compiled
-once, reused every epoch); the Python loop only walks the epochs for the progress bar.
+once, reused every epoch); the Python loop only walks the epochs for the progress bar, and — when
+asked — writes a checkpoint after every completed epoch and records trajectories and high-level
+parameters (through the runner's :class:`~hrljax.run.Recording`).
+
+**Checkpoints and resume.** With ``checkpoint=DIR`` the state after each completed evaluation
+point (0 = the initial evaluation, then one per epoch) goes to ``DIR/epoch-XXXX.{npz,json}``
+(:mod:`hrljax.checkpoint`): the runner state without its dataset buffers (``data`` fields; a
+learning run starts by emptying them, and the flat GPOMDP's buffer is 840 MB for 100
+experiments), the curves and recordings so far, the lane-step count and a divergence mask. With
+``resume=True`` the run continues after the newest checkpoint, whose campaign and settings must
+match; the rest of the run is the same computation on the same state, so it ends with the same
+arrays as an uninterrupted run.
+
+**Divergence.** After every run the learner parameters (every floating leaf under a control
+block's ``learner``) and the run's ``J``/``L`` of every experiment are checked; an experiment with
+a NaN/inf anywhere is marked in ``Results.diverged`` from then on. The lanes are independent under
+``vmap``, so the others carry on unchanged; a diverged experiment still runs (masked lanes would
+change nothing for the others) and callers exclude its rows from the means.
 """
 from __future__ import annotations
 
+import glob
+import json
+import math
+import os
+import re
 import time
-from typing import NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from hrljax.blocks.base import restore_data, strip_data
+from hrljax.checkpoint import CheckpointError, load_checkpoint, read_manifest, remove_checkpoint, save_checkpoint
 from hrljax.compile import compile_diagram
 from hrljax.experiments.ship_steering import Experiment
 from hrljax.run import Runner
 
+try:  # the runner's recording hook (trajectories, parameters after each fit)
+    from hrljax.run import Recording
+except ImportError:  # pragma: no cover - older run.py
+    Recording = None
+
+THESIS_TRAJECTORY_POINTS = (0, 3, 12, 24)
+
 
 class Results(NamedTuple):
-    """``J``, ``L``: float arrays ``[experiments, epochs + 1]`` (point 0 before any learning)."""
+    """``J``, ``L``: float arrays ``[experiments, epochs + 1]`` (point 0 before any learning).
+
+    ``diverged``: bool ``[experiments]``, True for an experiment whose parameters or returns
+    became NaN/inf. ``records``: ``None`` or a dict with ``trajectory_points`` (the evaluation
+    points kept), ``trajectories`` ``[points, experiments recorded, episodes, samples, obs]``,
+    ``trajectory_experiments`` (local indices) and, per recorded block, ``fits/<name>``
+    ``[experiments, fits, d]`` (every fit of every learning run in order, NaN-padded).
+    ``resumed_from``: the evaluation point the run resumed after (``None`` for a fresh run).
+    """
 
     J: np.ndarray
     L: np.ndarray
@@ -25,45 +65,257 @@ class Results(NamedTuple):
     compile_s: float
     lane_steps: int
     state: object
+    diverged: Optional[np.ndarray] = None
+    records: Optional[dict] = None
+    resumed_from: Optional[int] = None
+
+
+class Stopped(Exception):
+    """Raised by an ``on_epoch`` callback to stop a run after a checkpoint (tests, time limits)."""
+
+
+def make_runner(exp: Experiment, n_experiments: int, seed: int = 0, first_experiment: int = 0,
+                record=None) -> Runner:
+    """A runner for ``exp``; ``record`` (a :class:`~hrljax.run.Recording`) is passed on if given."""
+    compiled = compile_diagram(exp.diagram, exp.env)
+    if record is None:
+        return Runner(compiled, n_experiments, seed=seed, first_experiment=first_experiment)
+    return Runner(compiled, n_experiments, seed=seed, first_experiment=first_experiment, record=record)
+
+
+def diverged_lanes(state, *metrics) -> np.ndarray:
+    """bool ``[experiments]``: a NaN/inf in any learner parameter of ``state`` or in ``metrics``."""
+    leaves = jax.tree_util.tree_flatten_with_path(strip_data(state.blocks))[0]
+    n = state.t.shape[0]
+    bad = np.zeros(n, bool)
+    for path, leaf in leaves:
+        if "learner" not in jax.tree_util.keystr(path) or not jnp.issubdtype(leaf.dtype, jnp.floating):
+            continue
+        bad |= ~np.asarray(jnp.all(jnp.isfinite(leaf.reshape(n, -1)), axis=1))
+    for m in metrics:
+        bad |= ~np.isfinite(np.asarray(m).reshape(n, -1)).all(axis=1)
+    return bad
+
+
+def _record_settings(record) -> Optional[dict]:
+    if record is None:
+        return None
+    out = {}
+    for field in ("trajectory_experiments", "trajectory_episodes", "trajectory_every", "trajectory_max_steps",
+                  "max_fits"):
+        if hasattr(record, field):
+            v = getattr(record, field)
+            out[field] = list(v) if isinstance(v, (tuple, list)) else v
+    out["fit_params"] = sorted(getattr(record, "fit_params", {}) or {})
+    return out
+
+
+def _empty_records(record, n: int, epochs: int, points: Sequence[int], obs_dim: int) -> Optional[dict]:
+    """NaN-filled, fixed-shape buffers for everything recorded (so they can be checkpointed)."""
+    if record is None:
+        return None
+    rec = {}
+    exps = tuple(getattr(record, "trajectory_experiments", ()) or ())
+    if exps and points:
+        samples = math.ceil(record.trajectory_max_steps / record.trajectory_every) + 1
+        rec["trajectories"] = np.full((len(points), len(exps), record.trajectory_episodes, samples, obs_dim),
+                                      np.nan, np.float32)
+    return rec
+
+
+def _checkpoint_prefix(directory: str, point: int) -> str:
+    return os.path.join(directory, f"epoch-{point:04d}")
+
+
+def latest_checkpoint(directory: str) -> Optional[str]:
+    """The prefix of the newest committed checkpoint (manifest present) in ``directory``, or None."""
+    best = None
+    for path in glob.glob(os.path.join(directory, "epoch-*.json")):
+        m = re.fullmatch(r"epoch-(\d+)\.json", os.path.basename(path))
+        if m and (best is None or int(m.group(1)) > best[0]):
+            best = (int(m.group(1)), path[:-5])
+    return None if best is None else best[1]
 
 
 def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int] = None, seed: int = 0,
                  first_experiment: int = 0, progress: bool = True, learn_episodes: Optional[int] = None,
-                 eval_episodes: Optional[int] = None) -> Results:
-    """Run ``exp`` for ``n_experiments`` experiments and return its evaluation curves."""
+                 eval_episodes: Optional[int] = None, *, runner: Optional[Runner] = None, record=None,
+                 trajectory_points: Sequence[int] = THESIS_TRAJECTORY_POINTS, checkpoint: Optional[str] = None,
+                 resume: bool = False, campaign: Optional[str] = None,
+                 on_epoch: Optional[Callable[[int], None]] = None,
+                 transform_state: Optional[Callable] = None) -> Results:
+    """Run ``exp`` for ``n_experiments`` experiments and return its evaluation curves.
+
+    Args:
+      runner: a runner built by :func:`make_runner` for the same experiment and settings (reused,
+        and compiled only if it has not been yet); built here when ``None``.
+      record: a :class:`~hrljax.run.Recording` for the runner built here (ignored with ``runner``,
+        which carries its own); trajectories are kept for the evaluation points
+        ``trajectory_points`` (thesis: 0, 3, 12, 24), fitted parameters for every learning run.
+      checkpoint: directory for a checkpoint after each completed evaluation point.
+      resume: continue after the newest checkpoint in ``checkpoint`` if there is one (its
+        campaign and settings must match, else :class:`~hrljax.checkpoint.CheckpointError`).
+      campaign: the campaign name stored in (and checked against) the checkpoints.
+      on_epoch: ``on_epoch(point)`` after evaluation point ``point`` is complete (and checkpointed);
+        raising :class:`Stopped` there stops the run (the checkpoint stays).
+      transform_state: applied once to the freshly initialised state (fault injection in tests).
+    """
     epochs = exp.epochs if epochs is None else epochs
     learn_episodes = exp.learn_episodes if learn_episodes is None else learn_episodes
     eval_episodes = exp.eval_episodes if eval_episodes is None else eval_episodes
+    campaign = campaign or f"{exp.algorithm}-{exp.domain}"
     t_start = time.perf_counter()
-    runner = Runner(compile_diagram(exp.diagram, exp.env), n_experiments, seed=seed,
-                    first_experiment=first_experiment)
-    state = runner.init()
-    compile_s = runner.compile(state)
-    J = np.zeros((n_experiments, epochs + 1), np.float32)
-    L = np.zeros((n_experiments, epochs + 1), np.float32)
-    lane_steps = 0
+    if runner is None:
+        runner = make_runner(exp, n_experiments, seed, first_experiment, record)
+    else:
+        record = getattr(runner, "record", None)
+    if record is not None and not (getattr(record, "trajectory_experiments", ()) or getattr(record, "fit_params", {})):
+        record = None  # the runner's default: nothing recorded
+        if (runner.n_experiments, runner.seed, runner.first_experiment) != (n_experiments, seed, first_experiment):
+            raise ValueError(f"the runner was built for {runner.n_experiments} experiments from "
+                             f"{runner.first_experiment} with seed {runner.seed}, not {n_experiments} from "
+                             f"{first_experiment} with seed {seed}")
+    points = tuple(p for p in trajectory_points if 0 <= p <= epochs)
+    settings = {
+        "algorithm": exp.algorithm, "domain": exp.domain, "preset": exp.preset, "experiments": n_experiments,
+        "first_experiment": first_experiment, "epochs": epochs, "seed": seed, "learn_episodes": learn_episodes,
+        "eval_episodes": eval_episodes, "record": _record_settings(record), "trajectory_points": list(points),
+    }
 
-    state, m = runner.evaluate(state, eval_episodes)
-    J[:, 0], L[:, 0] = np.asarray(m.J), np.asarray(m.L)
-    lane_steps += int(np.asarray(m.lane_steps, np.int64).sum())
-    bar = _progress(epochs, progress, f"{exp.algorithm}/{exp.domain}")
-    for epoch in range(1, epochs + 1):
-        state, ml = runner.learn(state, learn_episodes)
+    fresh = runner.init()
+    if transform_state is not None:
+        fresh = transform_state(fresh)
+    obs_dim = int(np.asarray(fresh.blocks["state"].output).shape[-1]) if "state" in fresh.blocks else 4
+    progress_tree = {
+        "J": np.zeros((n_experiments, epochs + 1), np.float32),
+        "L": np.zeros((n_experiments, epochs + 1), np.float32),
+        "lane_steps": np.zeros((), np.int64),
+        "wall_s": np.zeros((), np.float64),
+        "diverged": np.zeros(n_experiments, bool),
+        "records": _empty_records(record, n_experiments, epochs, points, obs_dim) or {},
+        "fits": {},
+    }
+    state = fresh
+    start_point = 0
+    resumed_from = None
+    if checkpoint is not None and resume:
+        prefix = latest_checkpoint(checkpoint)
+        if prefix is not None:
+            # validate campaign/settings before looking at the arrays: the messages are clearer
+            load_checkpoint_manifest(prefix, campaign, settings)
+            template = {"state": strip_data(fresh), "progress": progress_tree}
+            loaded = _load_with_fits(prefix, template, campaign, settings)
+            state = restore_data(jax.tree_util.tree_map(jnp.asarray, loaded["state"]), fresh)
+            progress_tree = jax.tree_util.tree_map(np.array, loaded["progress"])
+            resumed_from = int(read_manifest(prefix)["epoch"])
+            start_point = resumed_from + 1
+
+    compile_s = runner.compile(state) if not runner.compile_s else 0.0
+    J, L = progress_tree["J"], progress_tree["L"]
+    diverged = progress_tree["diverged"]
+    fits = progress_tree["fits"]  # name -> [experiments, epochs, max_fits, d]
+    lane_steps = int(progress_tree["lane_steps"])
+    wall_before = float(progress_tree["wall_s"])
+
+    bar = _progress(epochs, progress, f"{exp.algorithm}/{exp.domain}", initial=max(start_point - 1, 0))
+    for point in range(start_point, epochs + 1):
+        if point > 0:
+            state, ml = runner.learn(state, learn_episodes)
+            lane_steps += int(np.asarray(ml.lane_steps, np.int64).sum())
+            _keep_fits(fits, ml, point, n_experiments, epochs)
         state, m = runner.evaluate(state, eval_episodes)
-        J[:, epoch], L[:, epoch] = np.asarray(m.J), np.asarray(m.L)
-        lane_steps += int(np.asarray(ml.lane_steps, np.int64).sum() + np.asarray(m.lane_steps, np.int64).sum())
-        if bar is not None:
-            bar.set_postfix(J=f"{J[:, epoch].mean():.1f}", L=f"{L[:, epoch].mean():.0f}")
+        J[:, point], L[:, point] = np.asarray(m.J), np.asarray(m.L)
+        lane_steps += int(np.asarray(m.lane_steps, np.int64).sum())
+        if point in points and "trajectories" in progress_tree["records"]:
+            traj = getattr(m, "trajectories", None)
+            if traj is not None:
+                progress_tree["records"]["trajectories"][points.index(point)] = np.asarray(traj)
+        diverged |= diverged_lanes(state, m.J, m.L)
+        if checkpoint is not None:
+            os.makedirs(checkpoint, exist_ok=True)
+            progress_tree.update(J=J, L=L, diverged=diverged, fits=fits,
+                                 lane_steps=np.asarray(lane_steps, np.int64),
+                                 wall_s=np.asarray(wall_before + time.perf_counter() - t_start, np.float64))
+            prefix = _checkpoint_prefix(checkpoint, point)
+            save_checkpoint(prefix, {"state": strip_data(state), "progress": progress_tree}, campaign, settings,
+                            point, extra={"fits": {k: list(v.shape) for k, v in fits.items()}})
+            for old in glob.glob(os.path.join(checkpoint, "epoch-*.json")):
+                if old[:-5] != prefix:
+                    remove_checkpoint(old[:-5])
+        if bar is not None and point > 0:
+            ok = ~diverged
+            bar.set_postfix(J=f"{J[ok, point].mean():.1f}" if ok.any() else "nan",
+                            L=f"{L[ok, point].mean():.0f}" if ok.any() else "nan")
             bar.update(1)
+        if on_epoch is not None:
+            on_epoch(point)
     if bar is not None:
         bar.close()
     jax.block_until_ready(state)
-    return Results(J, L, time.perf_counter() - t_start, compile_s, lane_steps, state)
+
+    records = None
+    if record is not None:
+        records = {"trajectory_points": np.asarray(points, np.int32),
+                   "trajectory_experiments": np.asarray(getattr(record, "trajectory_experiments", ()), np.int32)}
+        if "trajectories" in progress_tree["records"]:
+            records["trajectories"] = progress_tree["records"]["trajectories"]
+        for name, f in fits.items():
+            records[f"fits/{name}"] = compact_fits(f)
+    wall = wall_before + time.perf_counter() - t_start
+    return Results(J, L, wall, compile_s, lane_steps, state, diverged, records, resumed_from)
 
 
-def _progress(total: int, enabled: bool, desc: str):
+def load_checkpoint_manifest(prefix: str, campaign: str, settings: dict) -> dict:
+    """Check the manifest of ``prefix`` against ``campaign`` and ``settings`` (no arrays read)."""
+    manifest = read_manifest(prefix)
+    if manifest.get("campaign") != campaign:
+        raise CheckpointError(f"checkpoint {prefix}.json belongs to campaign {manifest.get('campaign')!r}, not "
+                              f"{campaign!r}; point --out elsewhere or run without --resume")
+    expected = json.loads(json.dumps(settings))
+    if manifest.get("settings") != expected:
+        from hrljax.checkpoint import _diff
+
+        raise CheckpointError(f"checkpoint {prefix}.json was made with other settings "
+                              f"({_diff(expected, manifest.get('settings', {}))}); resume with the same "
+                              "settings or run without --resume")
+    return manifest
+
+
+def _load_with_fits(prefix: str, template: dict, campaign: str, settings: dict) -> dict:
+    """Load a checkpoint whose ``fits`` buffers (created lazily, shapes in the manifest) vary."""
+    manifest = read_manifest(prefix)
+    shapes = (manifest.get("extra") or {}).get("fits", {})
+    template["progress"]["fits"] = {k: np.zeros(tuple(s), np.float32) for k, s in shapes.items()}
+    return load_checkpoint(prefix, template, campaign, settings).tree
+
+
+def _keep_fits(fits: dict, ml, point: int, n: int, epochs: int) -> None:
+    fp = getattr(ml, "fit_params", None)
+    if not fp:
+        return
+    for name, arr in fp.items():
+        arr = np.asarray(arr, np.float32)  # [experiments, max_fits, d]
+        if name not in fits:
+            fits[name] = np.full((n, epochs, arr.shape[1], arr.shape[2]), np.nan, np.float32)
+        fits[name][:, point - 1] = arr
+
+
+def compact_fits(f: np.ndarray) -> np.ndarray:
+    """``[experiments, runs, max_fits, d]`` NaN-padded per run -> ``[experiments, fits, d]`` in fit order."""
+    n, runs, m, d = f.shape
+    flat = f.reshape(n, runs * m, d)
+    valid = ~np.all(np.isnan(flat), axis=2)
+    count = valid.sum(axis=1)
+    out = np.full((n, max(int(count.max()) if n else 0, 0), d), np.nan, np.float32)
+    for i in range(n):
+        rows = flat[i][valid[i]]
+        out[i, :len(rows)] = rows
+    return out
+
+
+def _progress(total: int, enabled: bool, desc: str, initial: int = 0):
     if not enabled or total == 0:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="epoch", leave=True)
+    return tqdm(total=total, desc=desc, unit="epoch", leave=True, initial=initial)

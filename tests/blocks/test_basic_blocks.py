@@ -197,3 +197,13 @@ def test_basic_blocks_are_jittable_and_vmappable():
     xs = jnp.array([[-0.5], [0.5], [3.0]], jnp.float32)
     out = jax.jit(jax.vmap(lambda x: d.reset(st, [x], ctx()).output))(xs)
     np.testing.assert_array_equal(np.asarray(out)[:, 0], [0, 1, -1])
+
+
+def test_discretization_block_is_exact_on_tile_boundaries_under_jit():
+    d = discretization_block("d", [0.0], [100.0], [10])
+    st = d.init(KEY, [spec(1)])
+    xs = jnp.arange(100, dtype=jnp.float32)[:, None]
+    jitted = jax.jit(jax.vmap(lambda v: d.reset(st, [v], ctx()).output[0]))(xs)
+    eager = [int(d.reset(st, [v], ctx()).output[0]) for v in xs[::7]]
+    np.testing.assert_array_equal(np.asarray(jitted), np.arange(100) // 10)
+    assert eager == [int(v) // 10 for v in np.arange(100)[::7]]

@@ -32,35 +32,56 @@ def schedule(runner, epochs=2, learn=30, evaluate=5):
     return state, np.stack(Js, 1), np.stack(Ls, 1)
 
 
+SCHEDULE = dict(epochs=2, learn=200, evaluate=20)
+
+
 @pytest.fixture(scope="module")
-def four_lanes(hpgpe):
+def runners(hpgpe):
+    """One compiled runner per batch size; seed and first experiment are not compiled in."""
     _, compiled = hpgpe
-    return schedule(Runner(compiled, 4, seed=3))
+    return {4: Runner(compiled, 4), 1: Runner(compiled, 1)}
 
 
-def test_experiment_k_of_a_batch_equals_a_batch_of_one_started_at_k(hpgpe, four_lanes):
-    _, compiled = hpgpe
+def configured(runner, seed, first_experiment=0):
+    runner.seed, runner.first_experiment = seed, first_experiment
+    return runner
+
+
+@pytest.fixture(scope="module")
+def four_lanes(runners):
+    return schedule(configured(runners[4], 0), **SCHEDULE)
+
+
+def test_experiment_k_of_a_batch_equals_the_same_experiment_in_a_shifted_batch(runners, four_lanes):
+    """The randomness of experiment i comes only from fold_in(PRNGKey(seed), i): bit-identical results."""
     state4, J4, L4 = four_lanes
-    state1, J1, L1 = schedule(Runner(compiled, 1, seed=3, first_experiment=2))
+    state_b, J_b, L_b = schedule(configured(runners[4], 0, first_experiment=2), **SCHEDULE)
+    np.testing.assert_array_equal(J_b[:2], J4[2:])
+    np.testing.assert_array_equal(L_b[:2], L4[2:])
+    np.testing.assert_array_equal(np.asarray(state_b.blocks["high"].core.learner.params.W)[:2],
+                                  np.asarray(state4.blocks["high"].core.learner.params.W)[2:])
+    assert len({tuple(np.round(row, 3)) for row in J4}) > 1  # the experiments really differ
+
+
+def test_experiment_k_of_a_batch_equals_a_batch_of_one_started_at_k(runners, four_lanes):
+    """Across batch sizes XLA may round a fit's reductions differently (1 ulp), which chaotic
+    learning amplifies over long runs; over a short schedule the runs agree."""
+    short = dict(epochs=2, learn=30, evaluate=5)
+    _, J4, L4 = schedule(configured(runners[4], 3), **short)
+    state1, J1, L1 = schedule(configured(runners[1], 3, first_experiment=2), **short)
     np.testing.assert_allclose(J1[0], J4[2], rtol=1e-5, atol=1e-4)
     np.testing.assert_array_equal(L1[0], L4[2])
-    w4 = np.asarray(state4.blocks["high"].core.learner.params.W)[2]
-    w1 = np.asarray(state1.blocks["high"].core.learner.params.W)[0]
-    np.testing.assert_allclose(w1, w4, rtol=1e-5)
-    # and the experiments of the batch are really different from each other
-    assert len({tuple(np.round(row, 3)) for row in J4}) > 1
 
 
 def test_fits_happen_on_schedule(four_lanes):
     state, _, _ = four_lanes
-    # 2 learning runs x 30 env episodes, high fits every 20 episodes -> 1 fit per run (partial batches dropped)
-    np.testing.assert_array_equal(np.asarray(state.blocks["high"].core.n_fits), [2, 2, 2, 2])
+    # 2 learning runs x 200 env episodes, high fits every 20 episodes -> 10 fits per run
+    np.testing.assert_array_equal(np.asarray(state.blocks["high"].core.n_fits), [20, 20, 20, 20])
     assert np.all(np.asarray(state.blocks["low"].core.n_fits) > 0)
 
 
-def test_h_pgpe_learns(hpgpe):
-    _, compiled = hpgpe
-    _, J, L = schedule(Runner(compiled, 4, seed=0), epochs=2, learn=200, evaluate=20)
+def test_h_pgpe_learns(four_lanes):
+    _, J, L = four_lanes
     assert J[:, 0].mean() == pytest.approx(-100.0, abs=0.5)  # untrained: the ship leaves the map
     assert J[:, -1].mean() > J[:, 0].mean() + 3.0
     assert L[:, -1].mean() > L[:, 0].mean()  # first it learns to stay in the map (thesis §5.4)

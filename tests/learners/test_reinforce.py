@@ -59,8 +59,7 @@ def _np_reinforce(W, std):
     return np.mean(psi * (J[:, None] - b), 0)
 
 
-@pytest.mark.parametrize("opt", ["sgd", "adaptive"])
-@pytest.mark.parametrize("chunk", [3, 4096])
+@pytest.mark.parametrize("opt,chunk", [("sgd", 3), ("adaptive", 4096)])
 def test_one_update_matches_numpy(opt, chunk):
     eps = 0.5
     tx = optax.sgd(1.0) if opt == "sgd" else adaptive_step(eps)

@@ -1,0 +1,132 @@
+"""scripts/reproduce_thesis.py: campaigns, figures, REPORT.md, bad arguments, resume after a real kill."""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hrljax.experiments import reproduce
+from hrljax.experiments.reproduce import campaigns, epochs_to_90, main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# same experiments / seed / learning episodes as test_resume: the compiled runner is shared in one pytest run
+QUICK = ["--campaigns", "h-pgpe-small", "--experiments", "2", "--learn-episodes", "20", "--eval-episodes", "3",
+         "--no-progress"]
+
+
+def test_campaign_list_is_the_chapter():
+    names = [c.name for c in campaigns("thesis")]
+    assert names == ["gpomdp-small", "pgpe-small", "reps-small", "rwr-small", "h-gpomdp-small", "h-pgpe-small",
+                     "h-pi-small", "h-pgpe-regular", "h-pi-regular", "h-pgpe-small-corrected",
+                     "gpomdp-small-corrected"]
+    assert {c.preset for c in campaigns("thesis")[:9]} == {"thesis"}
+    assert [c.name for c in campaigns("corrected")][-2:] == ["h-pgpe-small-thesis", "gpomdp-small-thesis"]
+    for c in campaigns("thesis"):  # every campaign resolves to an experiment through the library's entry points
+        exp = reproduce.get_experiment(c)
+        assert (exp.algorithm, exp.domain, exp.preset) == (c.algorithm, c.domain, c.preset)
+    assert reproduce.trajectory_experiment(100) == 25 and reproduce.trajectory_experiment(4) == 3
+
+
+def test_epochs_to_90():
+    assert epochs_to_90(np.array([-100.0, -80.0, -62.0, -61.0, -60.0])) == 2
+    assert epochs_to_90(np.array([-100.0, -100.0, -99.5])) is None
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--campaigns", "h-pgpe-huge"], "unknown campaign 'h-pgpe-huge'"),
+    (["--experiments", "0"], "--experiments must be >= 1"),
+    (["--epochs", "-1"], "--epochs must be >= 0"),
+    (["--learn-episodes", "0"], "--learn-episodes must be >= 1"),
+    (["--preset", "modern"], "unknown --preset 'modern'"),
+    (["--experiments", "lots"], "invalid int value"),
+])
+def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, args, words):
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--out", str(tmp_path / "never")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "never").exists()
+
+
+def test_unwritable_out_exits_2(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(blocker / "sub"), *QUICK])
+    assert e.value.code == 2 and "cannot be written" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro")
+    assert main(["--out", str(out), "--epochs", "1", *QUICK]) == 0
+    return out
+
+
+def test_one_campaign_writes_its_results_figures_and_report(quick_run):
+    out = quick_run
+    d = out / "h-pgpe-small"
+    with np.load(d / "metrics.npz") as m:
+        assert m["J"].shape == (2, 2) and m["L"].shape == (2, 2)
+    s = json.loads((d / "summary.json").read_text())
+    assert s["experiments"] == 2 and s["epochs"] == 1 and s["preset"] == "thesis" and s["diverged"] == []
+    with np.load(d / "records.npz") as r:
+        assert r["trajectories"].shape == (1, 1, 5, 1251, 4) and r["fits/high"].shape == (2, 1, 4)
+    assert not (out / ".checkpoints" / "h-pgpe-small").exists()  # removed once the campaign is written
+    figs = {p.name for p in (out / "figures").iterdir()}
+    for name in ("fig5_05_J_flat_vs_hierarchical.png", "fig5_08_J_hierarchical.png", "fig5_09_L_hierarchical.png",
+                 "fig5_15_trajectories_h-pgpe-small.png", "fig5_18_high_level_h-pgpe-small.png"):
+        assert name in figs and (out / "figures" / name).stat().st_size > 5000
+    report = (out / "REPORT.md").read_text()
+    assert "### h-pgpe-small — H-PGPE, small domain, preset `thesis`" in report
+    assert re.search(r"\| J \(mean ± 95 %\) \| -?\d+\.\d ± \d+\.\d \| -?\d+\.\d ± \d+\.\d \|", report)
+    assert "compile" in report and "## The thesis's statements" in report
+    assert "## Thesis-era options vs the corrected maths" in report
+    for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report):  # every embedded figure exists
+        assert (out / link).exists(), link
+
+
+def test_resume_keeps_a_finished_campaign(quick_run, capsys):
+    before = (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes()
+    assert main(["--out", str(quick_run), "--epochs", "1", "--resume", *QUICK]) == 0
+    assert "already complete, kept" in capsys.readouterr().out
+    assert (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes() == before
+
+
+def test_resume_with_other_settings_is_refused_before_anything_runs(quick_run, capsys):
+    before = (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes()
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(quick_run), "--epochs", "2", "--resume", *QUICK])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "other settings" in err and len(err.strip().splitlines()) == 1
+    assert (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes() == before
+
+
+def test_killed_run_resumes_to_the_same_metrics(tmp_path, capsys):
+    """SIGKILL the script once its first epoch is checkpointed, resume, compare with an uninterrupted run."""
+    epochs = "25"
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "scripts", "reproduce_thesis.py"), "--out",
+                             str(killed), "--epochs", epochs, *QUICK], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    marker = killed / ".checkpoints" / "h-pgpe-small" / "epoch-0001.json"
+    deadline = time.time() + 240
+    while not marker.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    assert not (killed / "h-pgpe-small" / "metrics.npz").exists()
+    assert main(["--out", str(killed), "--epochs", epochs, "--resume", *QUICK]) == 0
+    assert "resumed after point" in capsys.readouterr().out
+    clean = tmp_path / "clean"
+    assert main(["--out", str(clean), "--epochs", epochs, *QUICK]) == 0
+    for name in ("metrics.npz", "records.npz"):
+        assert (killed / "h-pgpe-small" / name).read_bytes() == (clean / "h-pgpe-small" / name).read_bytes()
