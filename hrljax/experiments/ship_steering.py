@@ -119,11 +119,16 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
     return Experiment(algorithm, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes)
 
 
+FLAT = ("gpomdp", "pgpe", "reps", "rwr")
+ALGORITHMS = HIERARCHICAL + FLAT
+
+
 def experiment(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis") -> Experiment:
-    """Any ship-steering experiment of the thesis by name."""
+    """Any ship-steering experiment of the thesis by name: hierarchical (``h-*``) or flat."""
     if algorithm in HIERARCHICAL:
         return hierarchical(algorithm, domain, preset)
+    if algorithm in FLAT:
+        from hrljax.experiments.flat import flat
+
+        return flat(algorithm, domain, preset)
     raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {ALGORITHMS}")
-
-
-ALGORITHMS = HIERARCHICAL
