@@ -35,9 +35,9 @@ def curves_figure(curves: Mapping[str, np.ndarray], ylabel: str, path: str, titl
 
 
 def _draw_map(ax, field: float, gate_start, gate_end):
-    ax.plot([0, field, field, 0, 0], [0, 0, field, field, 0], color="black", linewidth=1.0)
-    ax.plot([gate_start[0], gate_end[0]], [gate_start[1], gate_end[1]], color="tab:red", linewidth=3.0,
-            solid_capstyle="butt", label="gate")
+    ax.plot([0, field, field, 0, 0], [0, 0, field, field, 0], color="grey", linewidth=1.0)
+    ax.plot([gate_start[0], gate_end[0]], [gate_start[1], gate_end[1]], color="black", linewidth=4.0,
+            solid_capstyle="butt", label="gate", zorder=5)
     pad = 0.05 * field
     ax.set_xlim(-pad, field + pad)
     ax.set_ylim(-pad, field + pad)

@@ -17,7 +17,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import restore_data, strip_data
+from hrljax.blocks.base import mask_inactive, restore_data, strip_data
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
 
@@ -111,6 +111,8 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
         bs = lanes.blocks[name]
         due = jax.vmap(phase.due)(bs)
         hist = fits.get(name)
+        if phase.batched:
+            return batched_fit_stage(lanes, fits, name, phase, bs, due, hist)
 
         def fit_one(carry):
             bs, due, hist = carry
@@ -128,6 +130,25 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
             return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, carry)
 
         bs, _, hist = jax.lax.cond(jnp.any(due), fit_due, lambda c: c, (bs, due, hist))
+        if hist is not None:
+            fits = {**fits, name: hist}
+        return lanes._replace(blocks={**lanes.blocks, name: bs}), fits
+
+    def batched_fit_stage(lanes, fits, name, phase, bs, due, hist):
+        """All lanes fit at once and the due ones keep the result (cheap, frequent fits)."""
+
+        def fit_all(carry):
+            bs, hist = carry
+            fitted = jax.vmap(phase.fit)(bs)
+            new = jax.vmap(mask_inactive)(due, fitted, bs)
+            if hist is not None:
+                values, count = hist
+                rows = jax.vmap(lambda b: jnp.ravel(rec_fit[name](_learner_of(b))).astype(jnp.float32))(fitted)
+                at = jnp.where(due, count, record.max_fits)
+                hist = (values.at[jnp.arange(values.shape[0]), at].set(rows, mode="drop"), count + due)
+            return new, hist
+
+        bs, hist = jax.lax.cond(jnp.any(due), fit_all, lambda c: c, (bs, hist))
         if hist is not None:
             fits = {**fits, name: hist}
         return lanes._replace(blocks={**lanes.blocks, name: bs}), fits

@@ -91,10 +91,13 @@ class FitPhase(NamedTuple):
     """A point of a block's cycle where a fit may be due (see the module docstring).
 
     ``due(state) -> bool``; ``fit(state) -> state`` must leave every ``data`` field unchanged.
+    ``batched``: fit all experiments at once (vmapped, masked) instead of visiting the due ones
+    one at a time — right for cheap fits that are due almost every cycle (e.g. one-step TD).
     """
 
     due: Callable[[PyTree], Array]
     fit: Callable[[PyTree], PyTree]
+    batched: bool = False
 
 
 class Block(NamedTuple):
@@ -136,6 +139,7 @@ class Block(NamedTuple):
     params: str = ""
     phases: tuple = ()
     n_keys: int = 0
+    batched_fit: bool = False
     index_range: Optional[tuple] = None
     lists: tuple = ()
 
@@ -145,7 +149,7 @@ def block_phases(block: Block) -> tuple:
     if block.phases:
         return tuple(block.phases)
     if block.fit is not None:
-        return (block.step, FitPhase(block.due, block.fit), block.act)
+        return (block.step, FitPhase(block.due, block.fit, block.batched_fit), block.act)
     return (block.step,)
 
 

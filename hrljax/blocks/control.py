@@ -45,6 +45,9 @@ class ControlCore(NamedTuple):
     n_fits: jax.Array
 
 
+BATCHED_FIT_MAX_STEPS = 8  # fits on at most this many steps are cheap and frequent: fit all lanes at once
+
+
 class ControlState(NamedTuple):
     output: jax.Array
     alarm: jax.Array
@@ -215,6 +218,7 @@ def control_block(
         fit=fit,
         act=act,
         n_keys=2,  # one for the action, one for the episode start
+        batched_fit=by_steps and n_steps_per_fit <= BATCHED_FIT_MAX_STEPS,
         params=(f"{learner.name}, H={horizon}, "
                 + (f"fit/{n_steps_per_fit} steps" if by_steps else f"fit/{n_episodes_per_fit} eps")),
     )

@@ -262,7 +262,7 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
         def fit(state):
             return state._replace(inner={**state.inner, b.name: fp.fit(state.inner[b.name])})
 
-        return FitPhase(due, fit)
+        return FitPhase(due, fit, fp.batched)
 
     def post(state, inputs, ctx):
         del inputs

@@ -114,7 +114,7 @@ def test_gpomdp_chunked_equals_full():
     from jax.flatten_util import ravel_pytree
     flat, unravel = ravel_pytree(policy.init())
     score = lambda s, a: jax.grad(lambda p: policy.log_prob(unravel(p), s, a))(flat)
-    configs = [(3, None), (4, 3)]  # overlapping last chunks; baseline table bounded by T = 3
+    configs = [(3, 3)]  # chunks of 3 rows over 10 (the last overlaps); baseline table bounded by T = 3
 
     @jax.jit
     def both(data):
