@@ -198,3 +198,17 @@ def test_fit_by_steps_uses_equality_and_ignores_episode_boundaries():
     assert fits == [0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 2]
     ds = rows[5].blocks["low"].core.learner.last_fit
     assert list(np.asarray(ds.steps.last)) == [False, False, True, False]
+
+
+def test_runner_fit_path_draws_the_orphan_action_with_the_new_parameters():
+    """Through the vmapped runner (fits sliced out per lane): low's 2nd own episode ends at c7
+    with a fit; the orphan action drawn then (executed at c8 = env last) uses the new parameters."""
+    from hrljax import Runner
+
+    compiled = two_level(h_low=3, low_fit=2, high_fit=100, env_h=8)
+    runner = Runner(compiled, 3, seed=1)
+    state, metrics = runner.learn(runner.init(), 1)
+    np.testing.assert_array_equal(np.asarray(metrics.L), [8, 8, 8])
+    np.testing.assert_array_equal(np.asarray(state.blocks["low"].core.learner.n_fits), [1, 1, 1])
+    # 1000 * n_fits + n_starts: drawn after the fit, within the 2nd own episode
+    np.testing.assert_array_equal(np.asarray(state.blocks["last_action"].output)[:, 0], [1002, 1002, 1002])

@@ -107,6 +107,7 @@ def test_cli_writes_metrics_summary_and_figures(tmp_path):
     assert s["experiments"] == 2 and s["seed"] == 5 and len(s["J_mean"]) == 2
     assert s["lane_steps"] > 0
     assert (d / "J.png").stat().st_size > 1000 and (d / "L.png").stat().st_size > 1000
+    assert (d / "diagram.png").stat().st_size > 1000
     np.testing.assert_allclose(s["J_mean"], m["J"].mean(0), rtol=1e-5)
 
 
