@@ -21,7 +21,7 @@ from typing import Any, Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import Context, FitPhase, InnerContext, block_phases, mask_inactive
+from hrljax.blocks.base import Context, FitPhase, InnerContext, SparsePhase, block_phases, mask_inactive
 from hrljax.blocks.placeholders import LAST_ACTION, PLACEHOLDER_KINDS, REWARD, STATE, placeholder
 from hrljax.blocks.selector import is_index_spec
 from hrljax.diagram import Diagram
@@ -43,10 +43,10 @@ class LaneState(NamedTuple):
 
 
 class Stage(NamedTuple):
-    kind: str  # "lane" or "fit"
-    fn: Optional[Callable] = None  # lane: fn((lane, key), active) -> (lane, key)
-    block: Optional[str] = None  # fit: the block whose fit phase this is
-    phase: Optional[FitPhase] = None
+    kind: str  # "lane", "fit" or "sparse"
+    fn: Optional[Callable] = None  # lane: fn(lane, active) -> lane (batched by the runner); sparse: one lane
+    block: Optional[str] = None  # fit / sparse: the block whose phase this is
+    phase: Optional[object] = None  # fit: FitPhase; sparse: SparsePhase
 
 
 class CompiledDiagram(NamedTuple):
@@ -252,15 +252,22 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         return op
 
     def stages(learn: bool) -> list:
-        """One cycle as a list of stages; ``learn`` is static (evaluation runs have no fit)."""
+        """One cycle as a list of stages; ``learn`` is static (evaluation runs have no fit).
+
+        Lane stages are per-experiment code; fit and sparse stages run only in the experiments
+        that need them (see :mod:`hrljax.run`).
+        """
         segments: list = [[]]
-        fits: list = []
+        cuts: list = []
         for name in order[len(PLACEHOLDER_KINDS):]:
             for phase in block_phases(blocks[name]):
                 if isinstance(phase, FitPhase):
                     if learn:
-                        fits.append((name, phase))
+                        cuts.append(Stage("fit", block=name, phase=phase))
                         segments.append([])
+                elif isinstance(phase, SparsePhase):
+                    cuts.append(Stage("sparse", fn=block_op(name, phase.fn, learn), block=name, phase=phase))
+                    segments.append([])
                 else:
                     segments[-1].append(block_op(name, phase, learn))
 
@@ -277,8 +284,8 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
 
         n = len(segments)
         result = [Stage("lane", make_lane_stage(segments[0], True, n == 1))]
-        for j, ((fit_name, phase), seg) in enumerate(zip(fits, segments[1:])):
-            result.append(Stage("fit", block=fit_name, phase=phase))
+        for j, (cut, seg) in enumerate(zip(cuts, segments[1:])):
+            result.append(cut)
             result.append(Stage("lane", make_lane_stage(seg, False, j == n - 2)))
         return result
 
@@ -310,6 +317,8 @@ def _check_abstractly(compiled: CompiledDiagram) -> None:
         def cycle(l, learn=learn):
             for st in compiled.stages(learn):
                 if st.kind == "lane":
+                    l = st.fn(l, jnp.ones((), bool))
+                elif st.kind == "sparse":
                     l = st.fn(l, jnp.ones((), bool))
                 else:
                     l = l._replace(blocks={**l.blocks, st.block: st.phase.fit(l.blocks[st.block])})

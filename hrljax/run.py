@@ -85,6 +85,11 @@ def experiment_keys(seed: int, first_experiment: int, n_experiments: int) -> jax
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
 
 
+def _zero_data(batched):
+    """A single-lane stand-in for the ``data`` fields (zero-size): phases never read them."""
+    return jax.tree_util.tree_map(lambda x: jnp.zeros((0,) + x.shape[2:], x.dtype), batched)
+
+
 def _learner_of(block_state):
     core = getattr(block_state, "core", None)
     return getattr(core, "learner", block_state)
@@ -153,10 +158,31 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
             fits = {**fits, name: hist}
         return lanes._replace(blocks={**lanes.blocks, name: bs}), fits
 
+    def sparse_stage(lanes: LaneState, st, active) -> LaneState:
+        """Run a rarely needed block phase only in the lanes that need it, one at a time."""
+        which = active & jax.vmap(st.phase.which)(lanes.blocks[st.block])
+
+        def one(carry):
+            small, which = carry
+            i = jnp.argmax(which)
+            lane = restore_data(jax.tree_util.tree_map(lambda x: x[i], small), _zero_data(lanes))
+            new = strip_data(st.fn(lane, jnp.ones((), bool)).blocks[st.block])
+            blocks = {**small.blocks, st.block: jax.tree_util.tree_map(lambda x, y: x.at[i].set(y),
+                                                                       small.blocks[st.block], new)}
+            return small._replace(blocks=blocks), which.at[i].set(False)
+
+        def run_due(lanes):
+            small = jax.lax.while_loop(lambda c: jnp.any(c[1]), one, (strip_data(lanes), which))[0]
+            return restore_data(small, lanes)
+
+        return jax.lax.cond(jnp.any(which), run_due, lambda l: l, lanes)
+
     def cycle(lanes: LaneState, fits: dict, active):
         for st in stages:
             if st.kind == "lane":
                 lanes = jax.vmap(st.fn)(lanes, active)
+            elif st.kind == "sparse":
+                lanes = sparse_stage(lanes, st, active)
             else:
                 lanes, fits = fit_stage(lanes, fits, st.block, st.phase)
         return lanes, fits

@@ -73,8 +73,9 @@ def one_lane_cycle(compiled, learn: bool):
 
     def cycle(lane):
         for st in stages:
-            if st.kind == "lane":
-                lane = st.fn(lane, jnp.ones((), bool))
+            if st.kind in ("lane", "sparse"):  # a sparse phase's fn checks nothing: apply where needed
+                lane = jax.lax.cond(st.phase.which(lane.blocks[st.block]), lambda l: st.fn(l, jnp.ones((), bool)),
+                                    lambda l: l, lane) if st.kind == "sparse" else st.fn(lane, jnp.ones((), bool))
             else:
                 bs = jax.lax.cond(st.phase.due(lane.blocks[st.block]), st.phase.fit, lambda b: b, lane.blocks[st.block])
                 lane = lane._replace(blocks={**lane.blocks, st.block: bs})

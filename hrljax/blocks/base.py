@@ -100,6 +100,24 @@ class FitPhase(NamedTuple):
     batched: bool = False
 
 
+class SparsePhase(NamedTuple):
+    """A lane function that is rarely needed: ``fn(state, inputs, ctx) -> state`` runs only in
+    the experiments where ``which(state)`` holds (the runner visits them one at a time), and the
+    state is unchanged elsewhere. ``fn`` must leave every ``data`` field unchanged."""
+
+    which: Callable[[PyTree], Array]
+    fn: Callable[[PyTree, Inputs, Context], PyTree]
+
+
+def dense(phase: SparsePhase) -> Callable:
+    """A :class:`SparsePhase` as an ordinary lane function (computed, then selected)."""
+
+    def fn(state, inputs, ctx):
+        return select_tree(phase.which(state), phase.fn(state, inputs, ctx), state)
+
+    return fn
+
+
 class Block(NamedTuple):
     """A block of the diagram.
 
@@ -139,7 +157,6 @@ class Block(NamedTuple):
     params: str = ""
     phases: tuple = ()
     n_keys: int = 0
-    batched_fit: bool = False
     index_range: Optional[tuple] = None
     lists: tuple = ()
 
@@ -149,7 +166,7 @@ def block_phases(block: Block) -> tuple:
     if block.phases:
         return tuple(block.phases)
     if block.fit is not None:
-        return (block.step, FitPhase(block.due, block.fit, block.batched_fit), block.act)
+        return (block.step, FitPhase(block.due, block.fit), block.act)
     return (block.step,)
 
 

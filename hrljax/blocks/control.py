@@ -24,7 +24,7 @@ from typing import Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import Block, flat_inputs, input_size, select_tree
+from hrljax.blocks.base import Block, FitPhase, SparsePhase, flat_inputs, input_size
 from hrljax.errors import ControlBlockError
 from hrljax.learners.base import Dataset, EpisodeTable, Learner, StepBuffer
 
@@ -193,17 +193,24 @@ def control_block(
                           due=jnp.zeros((), bool), n_fits=c.n_fits + 1)
         return state._replace(core=core)
 
-    def act(state, inputs, ctx):
-        """Act phase: start a new own episode, or draw the next action (orphan included)."""
+    def restart(state, inputs, ctx):
+        """Start a new own episode (the cycle after the previous one ended, unless env-last).
+
+        A sparse phase: the runner calls it only for the experiments whose ``core.restart``
+        holds, so the episode start (e.g. drawing a 150-dimensional theta) is not paid by every
+        experiment at every cycle.
+        """
         c = state.core
-        s = flat_inputs(inputs)
-        started, a_start = _start_episode(c, s, ctx.key)
-        a_next = learner.act(c.learner, s, ctx.key[0]).astype(c.a_pending.dtype)
-        draw = c.recorded & ~ctx.last
-        core = select_tree(c.restart, started, c)
-        a = jnp.where(c.restart, a_start, a_next)
-        take = draw | c.restart
-        core = core._replace(a_pending=jnp.where(take, a, core.a_pending))
+        started, a = _start_episode(c, flat_inputs(inputs), ctx.key)
+        started = started._replace(a_pending=a, restart=jnp.zeros((), bool))
+        return state._replace(output=a, core=started)
+
+    def act(state, inputs, ctx):
+        """Draw the next action after a recorded transition (the orphan one included)."""
+        c = state.core
+        a = learner.act(c.learner, flat_inputs(inputs), ctx.key[0]).astype(c.a_pending.dtype)
+        take = c.recorded & ~ctx.last
+        core = c._replace(a_pending=jnp.where(take, a, c.a_pending))
         return state._replace(output=jnp.where(take, a, state.output), core=core)
 
     return Block(
@@ -217,8 +224,9 @@ def control_block(
         due=due_fn,
         fit=fit,
         act=act,
+        phases=(step, FitPhase(due_fn, fit, by_steps and n_steps_per_fit <= BATCHED_FIT_MAX_STEPS),
+                SparsePhase(lambda st: st.core.restart, restart), act),
         n_keys=2,  # one for the action, one for the episode start
-        batched_fit=by_steps and n_steps_per_fit <= BATCHED_FIT_MAX_STEPS,
         params=(f"{learner.name}, H={horizon}, "
                 + (f"fit/{n_steps_per_fit} steps" if by_steps else f"fit/{n_episodes_per_fit} eps")),
     )

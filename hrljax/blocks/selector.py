@@ -60,7 +60,8 @@ from typing import NamedTuple, Sequence, Union
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import (Block, Context, FitPhase, block_phases, first_element, mask_inactive)
+from hrljax.blocks.base import (Block, Context, FitPhase, SparsePhase, block_phases, dense, first_element,
+                                mask_inactive)
 from hrljax.blocks.placeholders import PLACEHOLDER_KINDS
 from hrljax.errors import DiagramError, DuplicateNameError, SelectorError, ShapeError
 
@@ -281,6 +282,8 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
         for j, b in enumerate(blist):
             with_reset = True
             for ph in block_phases(b):
+                if isinstance(ph, SparsePhase):  # inside a selector: computed and selected
+                    ph = dense(ph)
                 if isinstance(ph, FitPhase):
                     phases.append(fit_phase(l, b, ph))
                 else:
