@@ -10,7 +10,6 @@ alarm (the end of a low-level episode).
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -22,7 +21,7 @@ from hrljax.diagram import Diagram
 from hrljax.distributions import diag_gaussian_distribution
 from hrljax.envs import Environment, ship_steering
 from hrljax.envs.ship_steering import wrap_angle
-from hrljax.experiments.presets import Preset, THESIS, get_preset
+from hrljax.experiments.presets import Preset, get_preset
 from hrljax.features import constant, identity
 from hrljax.learners import adaptive_step, gpomdp, pgpe
 from hrljax.policies import abs_linear, diag_gaussian

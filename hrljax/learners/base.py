@@ -98,3 +98,16 @@ def no_episode_info(state: PyTree) -> PyTree:
 def valid_mask(n_valid: Array, capacity: int) -> Array:
     """Boolean ``[capacity]`` mask of the first ``n_valid`` rows."""
     return jnp.arange(capacity) < n_valid
+
+
+def ascent_step(optimizer, params: PyTree, opt_state, g: PyTree):
+    """One optax step *up* the ascent direction ``g``: optax minimises, so it is fed ``-g``.
+
+    Returns ``(params + updates, opt_state)`` with ``updates, opt_state =
+    optimizer.update(-g, opt_state, params)``.
+    """
+    import optax
+
+    neg_g = jax.tree_util.tree_map(lambda x: -x, g)
+    updates, opt_state = optimizer.update(neg_g, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 from typing import Optional
 
-import jax
 import jax.numpy as jnp
 import optax
 
 from hrljax.features import Features, constant
-from hrljax.learners.base import Array, Dataset, Learner, no_episode_info, no_episode_start
+from hrljax.learners.base import Array, Dataset, Learner, ascent_step, no_episode_info, no_episode_start
 from hrljax.learners.gpomdp import GPOMDPState, episode_indices
 from hrljax.learners.reinforce import DEFAULT_CHUNK, episode_scores, episode_sums
 from hrljax.policies import Policy
@@ -83,9 +82,7 @@ def enac(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
         critic = episode_sums(lambda s, a: phi_c(s), steps, dataset.n_steps, psi.shape[0],
                               jnp.ones(ep.shape, jnp.float32), first, chunk)
         g = enac_natural_gradient(psi, critic, dataset.episodes.J, mask)
-        neg_g = jax.tree_util.tree_map(lambda x: -x, unravel(g))
-        updates, opt_state = optimizer.update(neg_g, state.opt_state, state.params)
-        return GPOMDPState(optax.apply_updates(state.params, updates), opt_state)
+        return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
     return Learner(
         init=init,

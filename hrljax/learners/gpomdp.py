@@ -12,6 +12,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from hrljax.learners.base import (
+    ascent_step,
     Array,
     Dataset,
     Learner,
@@ -243,9 +244,7 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
 
         g = gpomdp_gradient_chunked(flat_score, steps, dataset.n_steps, dataset.episodes.J.shape[0],
                                     gamma, aliasing, max_episode_steps, chunk)
-        neg_g = jax.tree_util.tree_map(lambda x: -x, unravel(g))
-        updates, opt_state = optimizer.update(neg_g, state.opt_state, state.params)
-        return GPOMDPState(optax.apply_updates(state.params, updates), opt_state)
+        return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
     return Learner(
         init=init,

@@ -12,8 +12,35 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from hrljax.distributions import Distribution
-from hrljax.learners.base import Array, Dataset, Learner, PyTree, valid_mask
+from hrljax.learners.base import Array, Dataset, Learner, PyTree, ascent_step, valid_mask
 from hrljax.policies import DeterministicPolicy
+
+
+def parameter_exploring(policy: DeterministicPolicy, distribution: Distribution, fit, gamma: float, name: str,
+                        opt_init=lambda rho: ()) -> Learner:
+    """The shell shared by parameter-exploring learners (PGPE, REPS, RWR), state :class:`PGPEState`.
+
+    ``init`` draws theta ~ p(.|rho_0); ``episode_start`` draws a fresh theta ~ p(.|rho) at each
+    own episode start; ``act(state, obs, key) = policy.apply(theta, obs)`` (key unused);
+    ``episode_info = theta``, so the fit sees the theta of every episode; ``fit`` is the learner's.
+    """
+
+    def init(key: Array) -> PGPEState:
+        rho = distribution.init()
+        return PGPEState(rho, distribution.sample(rho, key), opt_init(rho))
+
+    def episode_start(state: PGPEState, key: Array) -> PGPEState:
+        return state._replace(theta=distribution.sample(state.rho, key))
+
+    def act(state: PGPEState, obs: Array, key: Array) -> Array:
+        del key
+        return policy.apply(state.theta, obs)
+
+    def episode_info(state: PGPEState) -> Array:
+        return state.theta
+
+    return Learner(init=init, episode_start=episode_start, act=act, fit=fit, episode_info=episode_info,
+                   gamma=float(gamma), needs_steps=False, name=name)
 
 
 class PGPEState(NamedTuple):
@@ -70,21 +97,6 @@ def pgpe(policy: DeterministicPolicy, distribution: Distribution,
     """
     gamma = float(gamma)
 
-    def init(key: Array) -> PGPEState:
-        rho = distribution.init()
-        theta = distribution.sample(rho, key)
-        return PGPEState(rho, theta, optimizer.init(rho))
-
-    def episode_start(state: PGPEState, key: Array) -> PGPEState:
-        return state._replace(theta=distribution.sample(state.rho, key))
-
-    def act(state: PGPEState, obs: Array, key: Array) -> Array:
-        del key
-        return policy.apply(state.theta, obs)
-
-    def episode_info(state: PGPEState) -> Array:
-        return state.theta
-
     def fit(state: PGPEState, dataset: Dataset) -> PGPEState:
         table = dataset.episodes
         capacity = table.J.shape[0]
@@ -96,17 +108,7 @@ def pgpe(policy: DeterministicPolicy, distribution: Distribution,
 
         scores = jax.vmap(flat_score)(table.info)
         g = pgpe_gradient(scores, table.J, mask)
-        neg_g = jax.tree_util.tree_map(lambda x: -x, unravel(g))
-        updates, opt_state = optimizer.update(neg_g, state.opt_state, state.rho)
-        return PGPEState(optax.apply_updates(state.rho, updates), state.theta, opt_state)
+        rho, opt_state = ascent_step(optimizer, state.rho, state.opt_state, unravel(g))
+        return PGPEState(rho, state.theta, opt_state)
 
-    return Learner(
-        init=init,
-        episode_start=episode_start,
-        act=act,
-        fit=fit,
-        episode_info=episode_info,
-        gamma=gamma,
-        needs_steps=False,
-        name="PGPE",
-    )
+    return parameter_exploring(policy, distribution, fit, gamma, "PGPE", optimizer.init)

@@ -14,6 +14,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from hrljax.learners.base import (
+    ascent_step,
     Array,
     Dataset,
     Learner,
@@ -150,9 +151,7 @@ def reinforce(policy: Policy, optimizer: optax.GradientTransformation, gamma: fl
     def fit(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
         psi, mask, unravel = episode_scores(policy, state.params, dataset, None, chunk)
         g = reinforce_gradient(psi, dataset.episodes.J, mask)
-        neg_g = jax.tree_util.tree_map(lambda x: -x, unravel(g))
-        updates, opt_state = optimizer.update(neg_g, state.opt_state, state.params)
-        return GPOMDPState(optax.apply_updates(state.params, updates), opt_state)
+        return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
     return Learner(
         init=init,

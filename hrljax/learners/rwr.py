@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from hrljax.distributions import Distribution
 from hrljax.learners.base import Array, Dataset, Learner, valid_mask
-from hrljax.learners.pgpe import PGPEState
+from hrljax.learners.pgpe import PGPEState, parameter_exploring
 from hrljax.policies import DeterministicPolicy
 
 
@@ -43,20 +43,6 @@ def weighted_mle_learner(policy: DeterministicPolicy, distribution: Distribution
     """
     gamma = float(gamma)
 
-    def init(key: Array) -> PGPEState:
-        rho = distribution.init()
-        return PGPEState(rho, distribution.sample(rho, key), ())
-
-    def episode_start(state: PGPEState, key: Array) -> PGPEState:
-        return state._replace(theta=distribution.sample(state.rho, key))
-
-    def act(state: PGPEState, obs: Array, key: Array) -> Array:
-        del key
-        return policy.apply(state.theta, obs)
-
-    def episode_info(state: PGPEState) -> Array:
-        return state.theta
-
     def fit(state: PGPEState, dataset: Dataset) -> PGPEState:
         table = dataset.episodes
         mask = valid_mask(dataset.n_episodes, table.J.shape[0])
@@ -65,16 +51,7 @@ def weighted_mle_learner(policy: DeterministicPolicy, distribution: Distribution
         rho = jax.tree_util.tree_map(lambda new, old: new.astype(old.dtype), rho, state.rho)
         return PGPEState(rho, state.theta, state.opt_state)
 
-    return Learner(
-        init=init,
-        episode_start=episode_start,
-        act=act,
-        fit=fit,
-        episode_info=episode_info,
-        gamma=gamma,
-        needs_steps=False,
-        name=name,
-    )
+    return parameter_exploring(policy, distribution, fit, gamma, name)
 
 
 def rwr(policy: DeterministicPolicy, distribution: Distribution, beta: float, gamma: float) -> Learner:
