@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import optax
 
 from hrljax.features import Features, constant
-from hrljax.learners.base import Array, Dataset, Learner, ascent_step, no_episode_info, no_episode_start
-from hrljax.learners.gpomdp import GPOMDPState, episode_indices
+from hrljax.learners.base import Array, Dataset, Learner, ascent_step
+from hrljax.learners.gpomdp import GPOMDPState, episode_indices, policy_gradient
 from hrljax.learners.reinforce import DEFAULT_CHUNK, episode_scores, episode_sums
 from hrljax.policies import Policy
 
@@ -65,14 +65,6 @@ def enac(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
     gamma = float(gamma)
     phi_c = constant() if critic_features is None else critic_features
 
-    def init(key: Array) -> GPOMDPState:
-        del key
-        params = policy.init()
-        return GPOMDPState(params, optimizer.init(params))
-
-    def act(state: GPOMDPState, obs: Array, key: Array) -> Array:
-        return policy.sample(state.params, obs, key)
-
     def fit(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
         psi, mask, unravel = episode_scores(policy, state.params, dataset,
                                             gamma if discount_scores else None, chunk)
@@ -84,13 +76,4 @@ def enac(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
         g = enac_natural_gradient(psi, critic, dataset.episodes.J, mask)
         return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
-    return Learner(
-        init=init,
-        episode_start=no_episode_start,
-        act=act,
-        fit=fit,
-        episode_info=no_episode_info,
-        gamma=gamma,
-        needs_steps=True,
-        name="eNAC",
-    )
+    return policy_gradient(policy, optimizer, fit, gamma, "eNAC")

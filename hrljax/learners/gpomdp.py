@@ -24,6 +24,26 @@ from hrljax.learners.base import (
 from hrljax.policies import Policy
 
 
+def policy_gradient(policy: Policy, optimizer: optax.GradientTransformation, fit, gamma: float,
+                    name: str) -> Learner:
+    """The shell shared by step-based policy-gradient learners (GPOMDP, REINFORCE, eNAC).
+
+    State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples the policy; nothing happens
+    at episode start; ``fit(state, dataset)`` is the learner's (it reads the step buffer).
+    """
+
+    def init(key: Array) -> GPOMDPState:
+        del key
+        params = policy.init()
+        return GPOMDPState(params, optimizer.init(params))
+
+    def act(state: GPOMDPState, obs: Array, key: Array) -> Array:
+        return policy.sample(state.params, obs, key)
+
+    return Learner(init=init, episode_start=no_episode_start, act=act, fit=fit, episode_info=no_episode_info,
+                   gamma=float(gamma), needs_steps=True, name=name)
+
+
 class GPOMDPState(NamedTuple):
     """Learner state of :func:`gpomdp`: policy parameters and optimiser state."""
 
@@ -227,14 +247,6 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
     """
     gamma = float(gamma)
 
-    def init(key: Array) -> GPOMDPState:
-        del key
-        params = policy.init()
-        return GPOMDPState(params, optimizer.init(params))
-
-    def act(state: GPOMDPState, obs: Array, key: Array) -> Array:
-        return policy.sample(state.params, obs, key)
-
     def fit(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
         steps = dataset.steps
         flat, unravel = ravel_pytree(state.params)
@@ -246,13 +258,4 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
                                     gamma, aliasing, max_episode_steps, chunk)
         return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
-    return Learner(
-        init=init,
-        episode_start=no_episode_start,
-        act=act,
-        fit=fit,
-        episode_info=no_episode_info,
-        gamma=gamma,
-        needs_steps=True,
-        name="GPOMDP-M2018" if aliasing else "GPOMDP",
-    )
+    return policy_gradient(policy, optimizer, fit, gamma, "GPOMDP-M2018" if aliasing else "GPOMDP")

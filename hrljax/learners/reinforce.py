@@ -20,11 +20,9 @@ from hrljax.learners.base import (
     Learner,
     PyTree,
     StepBuffer,
-    no_episode_info,
-    no_episode_start,
     valid_mask,
 )
-from hrljax.learners.gpomdp import GPOMDPState, episode_indices
+from hrljax.learners.gpomdp import GPOMDPState, episode_indices, policy_gradient
 from hrljax.learners.pgpe import pgpe_gradient
 from hrljax.policies import Policy
 
@@ -140,26 +138,9 @@ def reinforce(policy: Policy, optimizer: optax.GradientTransformation, gamma: fl
     """
     gamma = float(gamma)
 
-    def init(key: Array) -> GPOMDPState:
-        del key
-        params = policy.init()
-        return GPOMDPState(params, optimizer.init(params))
-
-    def act(state: GPOMDPState, obs: Array, key: Array) -> Array:
-        return policy.sample(state.params, obs, key)
-
     def fit(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
         psi, mask, unravel = episode_scores(policy, state.params, dataset, None, chunk)
         g = reinforce_gradient(psi, dataset.episodes.J, mask)
         return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
-    return Learner(
-        init=init,
-        episode_start=no_episode_start,
-        act=act,
-        fit=fit,
-        episode_info=no_episode_info,
-        gamma=gamma,
-        needs_steps=True,
-        name="REINFORCE",
-    )
+    return policy_gradient(policy, optimizer, fit, gamma, "REINFORCE")
