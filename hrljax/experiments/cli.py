@@ -138,12 +138,15 @@ def save_results(res, exp, args, target: str) -> None:
 def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -> int:
     args = build_parser(prog).parse_args(argv)
     _check(args, prog)
+    try:  # building the diagram checks the combination (no compilation yet)
+        exp = experiment(args.algorithm, args.domain, args.preset)
+    except ValueError as err:
+        _usage_error(prog, str(err).splitlines()[0])
     created = _writable_parent(args.out, prog)
     target = os.path.join(args.out, f"{args.algorithm}-{args.domain}")
     try:
         from hrljax.experiments.protocol import run_protocol
 
-        exp = experiment(args.algorithm, args.domain, args.preset)
         res = run_protocol(exp, args.experiments, args.epochs, args.seed, args.first_experiment,
                            progress=not args.no_progress, learn_episodes=args.learn_episodes,
                            eval_episodes=args.eval_episodes)

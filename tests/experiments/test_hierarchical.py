@@ -117,6 +117,7 @@ def test_cli_writes_metrics_summary_and_figures(tmp_path):
     (["--epochs", "-1"], "--epochs must be >= 0"),
     (["--first-experiment", "-3"], "--first-experiment must be >= 0"),
     (["--experiments", "many"], "invalid int value"),
+    (["--algorithm", "reps", "--domain", "regular"], "flat baselines only on"),
 ])
 def test_cli_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, args, words):
     out = tmp_path / "never"
