@@ -75,7 +75,7 @@ def plot_curves(curves: dict, ylabel: str, path: Optional[str] = None, title: st
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     if own:
