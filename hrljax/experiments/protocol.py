@@ -222,6 +222,7 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
         if point > 0:
             state, ml = runner.learn(state, learn_episodes)
             lane_steps += int(np.asarray(ml.lane_steps, np.int64).sum())
+            diverged |= ~(np.isfinite(np.asarray(ml.J)) & np.isfinite(np.asarray(ml.L)))
             _keep_fits(fits, ml, point, n_experiments, epochs)
         state, m = runner.evaluate(state, eval_episodes)
         J[:, point], L[:, point] = np.asarray(m.J), np.asarray(m.L)

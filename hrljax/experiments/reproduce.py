@@ -24,6 +24,7 @@ import math
 import os
 import shutil
 import sys
+import tempfile
 import time
 from typing import Dict, List, NamedTuple, Optional, Sequence
 
@@ -738,9 +739,8 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
             _usage_error(prog, f"{flag} must be >= 1, got {value}")
     try:
         os.makedirs(args.out, exist_ok=True)
-        probe = os.path.join(args.out, ".probe")
-        with open(probe, "w"):
-            pass
+        fd, probe = tempfile.mkstemp(prefix=".probe-", dir=args.out)  # unique: several runs may share DIR
+        os.close(fd)
         os.unlink(probe)
     except OSError as err:
         _usage_error(prog, f"--out {args.out!r} cannot be written: {err.strerror or err}")
