@@ -1,5 +1,4 @@
 """Checkpoints: pytree <-> .npz + JSON manifest, validated on load, written atomically, never pickled."""
-import json
 import os
 from typing import NamedTuple
 

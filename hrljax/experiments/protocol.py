@@ -38,12 +38,7 @@ from hrljax.blocks.base import restore_data, strip_data
 from hrljax.checkpoint import CheckpointError, load_checkpoint, read_manifest, remove_checkpoint, save_checkpoint
 from hrljax.compile import compile_diagram
 from hrljax.experiments.ship_steering import Experiment
-from hrljax.run import Runner
-
-try:  # the runner's recording hook (trajectories, parameters after each fit)
-    from hrljax.run import Recording
-except ImportError:  # pragma: no cover - older run.py
-    Recording = None
+from hrljax.run import Recording, Runner
 
 THESIS_TRAJECTORY_POINTS = (0, 3, 12, 24)
 
@@ -75,12 +70,10 @@ class Stopped(Exception):
 
 
 def make_runner(exp: Experiment, n_experiments: int, seed: int = 0, first_experiment: int = 0,
-                record=None) -> Runner:
-    """A runner for ``exp``; ``record`` (a :class:`~hrljax.run.Recording`) is passed on if given."""
-    compiled = compile_diagram(exp.diagram, exp.env)
-    if record is None:
-        return Runner(compiled, n_experiments, seed=seed, first_experiment=first_experiment)
-    return Runner(compiled, n_experiments, seed=seed, first_experiment=first_experiment, record=record)
+                record: Optional[Recording] = None) -> Runner:
+    """A runner for ``exp``, recording what ``record`` asks for (nothing when ``None``)."""
+    return Runner(compile_diagram(exp.diagram, exp.env), n_experiments, seed=seed,
+                  first_experiment=first_experiment, record=Recording() if record is None else record)
 
 
 def diverged_lanes(state, *metrics) -> np.ndarray:

@@ -105,11 +105,10 @@ def _agent_sigma(s):
 
 
 def recording_for(c: Campaign, exp, n_experiments: int, learn_episodes: int):
-    """The runner's :class:`~hrljax.run.Recording` for ``c`` (None if run.py has no recording yet)."""
-    try:
-        from hrljax.run import Recording
-    except ImportError:
-        return None
+    """The runner's :class:`~hrljax.run.Recording` for ``c``: trajectories for the thesis's figures,
+    the high-level (mu_x, mu_y, sigma_x, sigma_y) or the flat agent's mean |sigma| after each fit."""
+    from hrljax.run import Recording
+
     episodes, every = TRAJ[c.domain]
     fit_params = {"high": _high_params} if c.algorithm in HIER else {"agent": _agent_sigma}
     # high level: one fit per high_fit env episodes (its episodes are the env's); flat: fit_every
@@ -433,6 +432,23 @@ def _verdict(ok: Optional[bool]) -> str:
     return {True: "**agrees**", False: "**differs**", None: "**not checked** (campaign missing)"}[ok]
 
 
+def _no_learning_note(k, ld: Loaded) -> str:
+    """Why a flat policy-gradient campaign may not learn at all here (read off its own records)."""
+    sig = _sigma_path(ld)
+    sig_txt = "" if sig is None or len(sig) < 2 else (
+        f" Its recorded distribution σ (mean |σ| over the weights) went from {sig[0]:.3f} after the first fit to "
+        f"{sig[-1]:.3f} after the last, and the mean episode length from {ld.L[ld.ok, 0].mean():.0f} to "
+        f"{ld.L[ld.ok, -1].mean():.0f} steps.")
+    return (f"   *Where ours differ — {LABELS[k[0]]} does not learn.* Every failed episode has J = −100 "
+            "(spec §8.1), so a batch in which no episode reached the gate carries no information; but in float32 "
+            "the baseline-corrected returns of such a batch are not exactly 0 (rounding at ~1e-5), and the "
+            "adaptive step (eq. 5.2) normalises any non-zero gradient to length √ε (its λ floor of 1e-8 is "
+            "below float32 rounding, while it is far above float64 rounding in the 2018 numpy code). Our "
+            "parameters therefore random-walk by √ε per fit while nothing reaches the gate, the turning "
+            f"actions saturate and the ship leaves the map sooner.{sig_txt} This is a numerical difference of "
+            "our float32 implementation, not a setting; it is reported, not tuned away.")
+
+
 def _statements(loaded: Dict[str, Loaded]) -> List[str]:
     main = {(ld.campaign.algorithm, ld.campaign.domain): ld for ld in loaded.values() if not ld.campaign.comparison}
     st = {k: curve_stats(v) for k, v in main.items()}
@@ -456,11 +472,16 @@ def _statements(loaded: Dict[str, Loaded]) -> List[str]:
     # 1. flat PG slow
     keys_pg, keys_bb = [("gpomdp", "small"), ("pgpe", "small")], [("reps", "small"), ("rwr", "small")]
     if all(k in st for k in keys_pg + keys_bb):
-        slow = max(t90(k) for k in keys_bb) < min(t90(k) for k in keys_pg)
+        learned = all(st[k]["t90"] is not None for k in keys_pg)
+        slow = learned and max(t90(k) for k in keys_bb) < min(t90(k) for k in keys_pg)
         nums = ", ".join(f"{LABELS[k[0]]} t90 {t90s(k)}, final {_fmt(st[k]['final'], st[k]['final_h'])}, "
                          f"last-5-epoch change {st[k]['last5']:+.1f}" for k in keys_pg + keys_bb)
         out += [f"1. *Flat PGPE and GPOMDP converge much more slowly than the others* (check: both flat "
-                f"policy-gradient t90 later than both REPS and RWR t90) — {_verdict(slow)}. {nums}.", ""]
+                f"policy-gradient curves improve, and reach t90 later than both REPS and RWR) — {_verdict(slow)}. "
+                f"{nums}.", ""]
+        for k in keys_pg:
+            if st[k]["t90"] is None:
+                out += [_no_learning_note(k, main[k]), ""]
     else:
         out += [f"1. *Flat PGPE and GPOMDP converge slowly* — {_verdict(None)}.", ""]
 
@@ -546,7 +567,7 @@ def _statements(loaded: Dict[str, Loaded]) -> List[str]:
     return out
 
 
-def _preset_section(loaded: Dict[str, Loaded]) -> List[str]:
+def _preset_section(loaded: Dict[str, Loaded], figs: Dict[str, str]) -> List[str]:
     out = ["## Thesis-era options vs the corrected maths", "",
            "The `thesis` preset reproduces the code behind the thesis figures (spec §7, §13): the reversed-"
            "discount reward accumulator with a high-level γ of 0.99 (§3.6, §7.5) and the M-2018 GPOMDP "
@@ -578,10 +599,9 @@ def _preset_section(loaded: Dict[str, Loaded]) -> List[str]:
         out.append("")
         out.append(f"Final J, corrected − thesis: {diff:+.1f} (± {half:.1f}, a conservative 95 % half-width: "
                    f"the root sum of squares of the two).")
-        key = f"presets-{alg}"
         out.append("")
-        out.append(f"![presets {alg}](figures/presets_J_{alg}-{dom}.png)")
-        out.append("")
+        if f"presets-{alg}" in figs:
+            out += [f"![presets {alg}]({figs[f'presets-{alg}']})", ""]
     if not found:
         out += ["(Run both presets — the `*-corrected` / `*-thesis` campaigns — to fill this section.)", ""]
     return out
@@ -648,7 +668,7 @@ def write_report(loaded: Dict[str, Loaded], figs: Dict[str, str], out: str, note
     else:
         lines += ["(No high-level parameters recorded.)", ""]
 
-    lines += _preset_section(loaded)
+    lines += _preset_section(loaded, figs)
     lines += ["## Campaigns", ""]
     for ld in loaded.values():
         lines += _campaign_table(ld)

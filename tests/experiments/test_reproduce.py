@@ -130,3 +130,36 @@ def test_killed_run_resumes_to_the_same_metrics(tmp_path, capsys):
     assert main(["--out", str(clean), "--epochs", epochs, *QUICK]) == 0
     for name in ("metrics.npz", "records.npz"):
         assert (killed / "h-pgpe-small" / name).read_bytes() == (clean / "h-pgpe-small" / name).read_bytes()
+
+
+def synthetic(c, rng, n=6, epochs=25):
+    """Made-up curves of the thesis's shape, to exercise every check of the report without running."""
+    final = {"gpomdp": -90.0, "pgpe": -99.7, "reps": -80.0, "rwr": -82.0, "h-gpomdp": -75.0, "h-pgpe": -60.0,
+             "h-pi": -61.0}[c.algorithm] + (3.0 if c.domain == "regular" else 0.0)
+    rate = {"gpomdp": 0.1, "pgpe": 0.05, "reps": 1.5, "rwr": 1.5}.get(c.algorithm, 0.6 if c.domain == "small" else 0.3)
+    x = np.arange(epochs + 1)
+    mean = -100.0 + (final + 100.0) * (1 - np.exp(-rate * x))
+    J = (mean + rng.normal(0, 1.0, (n, epochs + 1))).astype(np.float32)
+    L = (60 + 200 * np.exp(-0.3 * x) + rng.normal(0, 5, (n, epochs + 1))).astype(np.float32)
+    summary = {"experiments": n, "epochs": epochs, "learn_episodes": 200, "eval_episodes": 20, "seed": 0,
+               "wall_s": 10.0, "compile_s": 2.0, "lane_steps": 1000, "lane_steps_per_s": 125.0,
+               "diverged": [2] if c.algorithm == "h-gpomdp" else []}
+    records = {"fits/agent": np.linspace(0.4, 0.05, 20, dtype=np.float32)[None, :, None].repeat(n, 0)} \
+        if c.algorithm in reproduce.FLAT else {}
+    ok = np.array([i not in summary["diverged"] for i in range(n)])
+    return reproduce.Loaded(c, J, L, summary, records, ok)
+
+
+def test_report_with_every_campaign_runs_every_check(tmp_path):
+    rng = np.random.default_rng(0)
+    loaded = {c.name: synthetic(c, rng) for c in campaigns("thesis")}
+    text = open(reproduce.write_report(loaded, {}, str(tmp_path))).read()
+    assert "not checked" not in text
+    for i in range(1, 7):
+        assert re.search(rf"^{i}\. \*", text, re.M), i
+    assert text.count("**agrees**") + text.count("**differs**") == 6
+    assert "Where ours differ — PGPE does not learn" in text  # the synthetic PGPE is flat
+    assert "h-gpomdp-small: 2" in text and "over 5 experiments" in text
+    assert "### H-PGPE (small)" in text and "corrected − thesis" in text
+    for name in loaded:
+        assert f"### {name} —" in text
