@@ -128,7 +128,7 @@ def high_level_figure(fits: np.ndarray, field: float, gate_start, gate_end, path
             if not np.all(np.isfinite([mx, my, sx, sy])):
                 continue
             ax.add_patch(Ellipse((mx, my), 4 * abs(sx), 4 * abs(sy), fill=False, edgecolor=color, linewidth=1.5,
-                                 label=f"{label} ({i + 1})"))
+                                 label=f"{label} ({i + 1}): σ = ({abs(sx):.1f}, {abs(sy):.1f})"))
             ax.plot(mx, my, "+", color=color)
         ax.plot(mean[:, 0], mean[:, 1], color="black", linewidth=0.8, alpha=0.6, label="mean path")
         shown = [mean[i, :4] for _, i, _ in picks] + ([np.asarray(initial, float)] if initial is not None else [])

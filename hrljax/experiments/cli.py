@@ -155,6 +155,11 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
         if created:
             shutil.rmtree(args.out, ignore_errors=True)
         raise
-    print(f"wrote {target}: J {res.J[:, 0].mean():.1f} -> {res.J[:, -1].mean():.1f}, "
-          f"wall {res.wall_s:.1f} s (compile {res.compile_s:.1f} s), {res.lane_steps} lane-steps")
+    with open(os.path.join(target, "summary.json")) as f:
+        summary = json.load(f)
+    means = summary["J_mean"]
+    print(f"wrote {target}: J {means[0]:.1f} -> {means[-1]:.1f} (mean over the "
+          f"{args.experiments - len(summary['diverged'])} experiments that did not diverge), "
+          f"wall {res.wall_s:.1f} s (compile {res.compile_s:.1f} s), {res.lane_steps} lane-steps"
+          if means else f"wrote {target}: every experiment diverged (see summary.json)")
     return 0
