@@ -15,6 +15,19 @@ import jax.numpy as jnp
 Array = jax.Array
 
 
+def _normalised_weights(d: Array):
+    """w_i = d_i / sum d and z = Z / sum d = 1 - sum w^2, computed without cancellation as
+    z = sum_i w_i (P_i + S_i), P_i = sum_{j<i} w_j, S_i = sum_{j>i} w_j (exclusive prefix and
+    suffix sums; all terms >= 0). The naive sum d - sum d^2 / sum d cancels to exactly 0 in
+    float32 when one weight dominates (e.g. the others ~1e-9 of it) while Z > 0; z = 0 exactly
+    only when at most one weight is non-zero."""
+    w = d / jnp.sum(d)
+    c = jnp.cumsum(w)
+    prefix = jnp.concatenate([jnp.zeros((1,), w.dtype), c[:-1]])
+    suffix = jnp.concatenate([jnp.cumsum(w[::-1])[::-1][1:], jnp.zeros((1,), w.dtype)])
+    return w, jnp.sum(w * (prefix + suffix))
+
+
 class Distribution(NamedTuple):
     """A parametric distribution over flat float32 vectors theta ``[n]``."""
 
@@ -39,8 +52,11 @@ def diag_gaussian_distribution(mu, std) -> Distribution:
 
     ``mle(thetas [N, n], weights [N] | None, mask [N] | None)``:
       weighted:   mu' = sum_i d_i theta_i / sum d;  std'^2 = sum_i d_i (theta_i - mu')^2 / Z,
-                  Z = sum d - sum d^2 / sum d  (unbiased weighted variance; NaN when a single
-                  weight carries everything, as in M-2018);
+                  Z = sum d - sum d^2 / sum d  (unbiased weighted variance), evaluated with
+                  w = d / sum d as mu' = sum w theta, std'^2 = sum w (theta - mu')^2 / z,
+                  z = 1 - sum w^2 = sum_i w_i sum_{j!=i} w_j (no float32 cancellation when one
+                  weight dominates). std' is NaN when exactly one weight is non-zero (Z = 0, as
+                  spec §9.4 and M-2018);
       unweighted (weights None): sample mean and biased std over the valid rows.
     Rows with ``mask = False`` (or zero weight) are ignored; invalid rows may hold garbage.
 
@@ -75,10 +91,9 @@ def diag_gaussian_distribution(mu, std) -> Distribution:
             var = jnp.sum(d[:, None] * jnp.square(thetas - mu_new), axis=0) / sd
         else:
             d = jnp.where(valid, jnp.asarray(weights, jnp.float32), 0.0)
-            sd = jnp.sum(d)
-            mu_new = jnp.sum(d[:, None] * thetas, axis=0) / sd
-            z = sd - jnp.sum(jnp.square(d)) / sd
-            var = jnp.sum(d[:, None] * jnp.square(thetas - mu_new), axis=0) / z
+            w, z = _normalised_weights(d)
+            mu_new = jnp.sum(w[:, None] * thetas, axis=0)
+            var = jnp.sum(w[:, None] * jnp.square(thetas - mu_new), axis=0) / z
         return DiagGaussianRho(mu_new, jnp.sqrt(var))
 
     return Distribution(init=init, sample=sample, log_prob=log_prob, mle=mle)
@@ -103,7 +118,9 @@ def cholesky_gaussian_distribution(mu, chol, jitter: float = 0.0) -> Distributio
     ``mle(thetas [N, n], weights [N] | None, mask [N] | None)``:
       weighted:   mu' = sum_i d_i theta_i / sum d;
                   Sigma' = sum_i d_i (theta_i - mu')(theta_i - mu')^T / Z,  Z = sum d - sum d^2/sum d
-                  (the unbiased weighted covariance of the M-2018 ``GaussianCholeskyDistribution``);
+                  (the unbiased weighted covariance of the M-2018 ``GaussianCholeskyDistribution``),
+                  evaluated with normalised weights w = d / sum d and z = Z / sum d =
+                  sum_i w_i sum_{j!=i} w_j as for the diagonal Gaussian (no cancellation);
       unweighted: sample mean and the unbiased sample covariance (divisor N - 1, what M-2018's
                   ``np.cov`` meant) over the valid rows;
       then L' = cholesky(Sigma' + jitter I). Sigma' is singular when fewer samples than
@@ -146,14 +163,12 @@ def cholesky_gaussian_distribution(mu, chol, jitter: float = 0.0) -> Distributio
         if weights is None:
             d = valid.astype(jnp.float32)
             sd = jnp.sum(d)
-            z = sd - 1.0
+            w, z = d / sd, (sd - 1.0) / sd
         else:
-            d = jnp.where(valid, jnp.asarray(weights, jnp.float32), 0.0)
-            sd = jnp.sum(d)
-            z = sd - jnp.sum(jnp.square(d)) / sd
-        mu_new = jnp.sum(d[:, None] * thetas, axis=0) / sd
+            w, z = _normalised_weights(jnp.where(valid, jnp.asarray(weights, jnp.float32), 0.0))
+        mu_new = jnp.sum(w[:, None] * thetas, axis=0)
         delta = jnp.where(valid[:, None], thetas - mu_new, 0.0)
-        sigma = (delta.T * d[None, :]) @ delta / z
+        sigma = (delta.T * w[None, :]) @ delta / z
         sigma = 0.5 * (sigma + sigma.T) + jitter * jnp.eye(n, dtype=jnp.float32)
         return CholeskyGaussianRho(mu_new, jnp.linalg.cholesky(sigma))
 

@@ -62,3 +62,54 @@ def test_unweighted_mle_is_mean_and_biased_std():
     rho = dist.mle(jnp.asarray(thetas), None, jnp.asarray(mask))
     np.testing.assert_allclose(rho.mu, thetas[:4].mean(0), rtol=1e-5)
     np.testing.assert_allclose(rho.std, thetas[:4].std(0), rtol=1e-5)
+
+
+def _np_weighted_mle(th, d):
+    """spec §9.4 in float64: mu' = sum d theta / sum d, std'^2 = sum d (theta - mu')^2 / Z."""
+    th, d = np.asarray(th, np.float64), np.asarray(d, np.float64)
+    mu = d @ th / d.sum()
+    z = d.sum() - (d ** 2).sum() / d.sum()
+    return mu, np.sqrt(d @ (th - mu) ** 2 / z), (th - mu).T @ np.diag(d) @ (th - mu) / z
+
+
+def _dominated_batch(top):
+    """RWR beta = 0.7, one episode at J = -70 among 19 at J = -100 (others' d = e^-21 ~ 7.6e-10),
+    plus two masked padding rows of garbage: float32 sum d - sum d^2/sum d cancels to 0."""
+    th = np.random.default_rng(5).normal(size=(22, 3)).astype(np.float32)
+    d = np.full(22, np.exp(np.float32(-21.0)), np.float32)
+    d[top] = 1.0
+    mask = np.arange(22) < 20
+    th[~mask], d[~mask] = np.nan, 7.0
+    return th, d, mask
+
+
+def test_weighted_mle_dominated_weight_is_finite_and_matches_float64():
+    mle = jax.jit(diag_gaussian_distribution(MU, STD).mle)
+    for top in (0, 7, 19):
+        th, d, mask = _dominated_batch(top)
+        rho = mle(jnp.asarray(th), jnp.asarray(d), jnp.asarray(mask))
+        mu, std, _ = _np_weighted_mle(th[mask], d[mask])
+        assert np.all(np.isfinite(rho.std)), rho.std
+        np.testing.assert_allclose(rho.mu, mu, rtol=1e-6)
+        np.testing.assert_allclose(rho.std, std, rtol=1e-4)
+
+
+def test_weighted_mle_wide_weight_range_matches_float64():
+    """Ordinary weights over many orders of magnitude: float32 precision against float64."""
+    rng = np.random.default_rng(6)
+    th = rng.normal(size=(50, 3)).astype(np.float32) * 3 + 1
+    d = np.exp(rng.uniform(-30.0, 0.0, size=50)).astype(np.float32)
+    rho = jax.jit(diag_gaussian_distribution(MU, STD).mle)(jnp.asarray(th), jnp.asarray(d))
+    mu, std, _ = _np_weighted_mle(th, d)
+    np.testing.assert_allclose(rho.mu, mu, rtol=1e-5)
+    np.testing.assert_allclose(rho.std, std, rtol=1e-5)
+
+
+def test_weighted_mle_single_nonzero_weight_gives_nan_std_as_in_spec():
+    """Exactly one non-zero weight: Z = 0 even in float64, std' = 0/0 = NaN (spec §9.4, M-2018);
+    mu' is that row's theta."""
+    th = np.random.default_rng(7).normal(size=(5, 3)).astype(np.float32)
+    d = np.array([0.0, 0.0, 0.3, 0.0, 0.0], np.float32)
+    rho = diag_gaussian_distribution(MU, STD).mle(jnp.asarray(th), jnp.asarray(d))
+    np.testing.assert_array_equal(rho.mu, th[2])
+    assert np.all(np.isnan(rho.std))

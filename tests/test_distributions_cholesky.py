@@ -73,3 +73,22 @@ def test_jitter_regularises_a_singular_covariance():
     assert not np.all(np.isfinite(bad.chol))
     good = cholesky_gaussian_distribution(np.zeros(4), 1.0, jitter=1e-3).mle(th, jnp.ones(2))
     assert np.all(np.isfinite(good.chol))
+
+
+def test_weighted_mle_dominated_weight_is_finite_and_matches_float64():
+    """One weight ~1.3e9 times the 19 others (RWR beta = 0.7, J = -70 vs -100) plus masked
+    garbage rows: float32 sum d - sum d^2/sum d cancels to 0; the normalised form does not."""
+    th = np.random.default_rng(5).normal(size=(22, 3)).astype(np.float32)
+    d = np.full(22, np.exp(np.float32(-21.0)), np.float32)
+    d[7] = 1.0
+    mask = np.arange(22) < 20
+    th[~mask], d[~mask] = np.nan, 7.0
+    rho = jax.jit(cholesky_gaussian_distribution(np.zeros(3), 1.0).mle)(
+        jnp.asarray(th), jnp.asarray(d), jnp.asarray(mask))
+    t, w = th[mask].astype(np.float64), d[mask].astype(np.float64)
+    mu = w @ t / w.sum()
+    Z = w.sum() - (w ** 2).sum() / w.sum()
+    S = (t - mu).T @ np.diag(w) @ (t - mu) / Z
+    assert np.all(np.isfinite(rho.chol)), rho.chol
+    np.testing.assert_allclose(rho.mu, mu, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(rho.chol, np.float64), np.linalg.cholesky(S), rtol=1e-4, atol=1e-6)

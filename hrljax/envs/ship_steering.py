@@ -24,6 +24,11 @@ After each sub-step, in this order:
 1. **out of bounds** -- ``x' < 0 or x' > F or y' < 0 or y' > F`` (strict): reward ``-100``
    (``-10000`` if ``hard=False``), absorbing, stop the sub-step loop. With ``clip_position`` the
    stored ``x', y'`` are clipped into ``[0, F]`` (H-code / mushroom-rl), otherwise kept (T-code).
+   *Our addition:* a non-finite new state (any of ``x', y', theta', theta_dot'`` NaN or inf, e.g.
+   from a NaN action; ``clip`` keeps NaN) also counts as out of bounds. The original code
+   compares with NaN (always False), so its ship would never leave and the episode would run to
+   the horizon; the difference is deliberate, so that a diverged experiment does not stall its
+   whole vmapped batch for 5000 steps.
 2. **gate crossing** of this sub-step's segment ``start -> end`` with the gate ``G_s -> G_e``:
    :math:`\vec r = G_e - G_s`, :math:`\vec d = end - start`, :math:`den = \vec r \times \vec d`;
    ``den == 0`` means no crossing, otherwise
@@ -207,6 +212,8 @@ def ship_steering(
         # vectorised code (1 ulp), which would make an experiment depend on the batch size.
         nthd = thd + (p.dt / p.T) * (r - thd)
         out = (nx < 0) | (nx > p.field_size) | (ny < 0) | (ny > p.field_size)
+        # non-finite state (e.g. a NaN action) counts as out of bounds: see the module docstring
+        out = out | ~(jnp.isfinite(nx) & jnp.isfinite(ny) & jnp.isfinite(nth) & jnp.isfinite(nthd))
         if clip_position:
             sx = jnp.where(out, jnp.clip(nx, 0.0, p.field_size), nx)
             sy = jnp.where(out, jnp.clip(ny, 0.0, p.field_size), ny)

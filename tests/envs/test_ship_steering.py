@@ -277,6 +277,24 @@ def test_out_of_bounds_checked_before_gate(naut):
     np.testing.assert_allclose(obs[1], 149.95, atol=ATOL)
 
 
+def test_non_finite_state_counts_as_out_of_bounds(naut):
+    """Our addition (module docstring): a NaN action (clip keeps NaN) makes the state NaN; that
+    ends the episode at once with the out-of-bounds reward instead of running to the horizon."""
+    env, step, _ = naut
+    obs, _, r, ab = do_step(step, env, [75.0, 75.0, 0.3, 0.0], float("nan"))
+    assert r == -100.0 and ab and not np.all(np.isfinite(obs))
+    soft = ship_steering("small", "nautical", hard=False)
+    _, _, r, ab = do_step(jax.jit(soft.step), soft, [75.0, 75.0, 0.3, 0.0], float("nan"))
+    assert r == -10000.0 and ab
+    # a NaN state (whatever produced it) is out of bounds as well
+    _, _, r, ab = do_step(step, env, [75.0, np.nan, 0.3, 0.0], 0.0)
+    assert r == -100.0 and ab
+    # +-inf actions are clipped to +-r_max and are ordinary steps
+    for a in (np.inf, -np.inf):
+        _, _, r, ab = do_step(step, env, [75.0, 75.0, 0.3, 0.0], a)
+        assert r == -1.0 and not ab
+
+
 def test_action_clipping(naut):
     env, step, _ = naut
     s0 = [75.0, 75.0, 0.3, 0.0]

@@ -63,6 +63,28 @@ def test_one_update_with_the_cholesky_distribution():
     np.testing.assert_allclose(np.asarray(new.rho.chol, np.float64), np.linalg.cholesky(S), rtol=1e-4, atol=1e-6)
 
 
+def test_update_with_one_dominating_episode_stays_finite():
+    """beta = 0.7, one episode at J = -70 among 19 at J = -100 (padded table): the others get
+    d = e^-21 ~ 7.6e-10; float32 Z = sum d - sum d^2/sum d used to cancel to 0 (std = inf, then
+    NaN parameters). std must match the float64 formula (Z ~ 2.9e-8)."""
+    n, cap = 20, 24
+    th = np.full((cap, 3), np.nan, np.float32)
+    th[:n] = np.random.default_rng(4).normal(size=(n, 3))
+    j = np.full((cap,), np.nan, np.float32)
+    j[:n] = -100.0
+    j[7] = -70.0
+    data = Dataset(_empty_steps(), jnp.int32(0), EpisodeTable(jnp.asarray(j), jnp.asarray(th)), jnp.int32(n))
+    learner = rwr(deterministic_linear(F.constant(), 3), diag_gaussian_distribution(MU, STD), BETA, 0.99)
+    new = jax.jit(learner.fit)(learner.init(jax.random.PRNGKey(0)), data)
+    d = np.exp(BETA * (j[:n].astype(np.float64) - j[:n].max()))
+    t = th[:n].astype(np.float64)
+    mu = d @ t / d.sum()
+    Z = d.sum() - (d ** 2).sum() / d.sum()
+    assert np.all(np.isfinite(new.rho.std)), new.rho.std
+    np.testing.assert_allclose(new.rho.mu, mu, rtol=1e-6)
+    np.testing.assert_allclose(new.rho.std, np.sqrt(d @ (t - mu) ** 2 / Z), rtol=1e-3)
+
+
 def test_improves_on_one_step_bandit():
     """theta ~ N(mu, sigma), J = -(theta - 2)^2: mu moves to 2 (4 seeds vmapped)."""
     n_eps = 20
