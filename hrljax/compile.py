@@ -40,6 +40,7 @@ class LaneState(NamedTuple):
     last: jax.Array
     key: jax.Array  # the experiment's PRNG key
     keys: jax.Array  # [slots, 2]: this cycle's keys (env, reset, one per block), split off ``key``
+    learning: jax.Array = False  # bool: this lane is in a learning run (read by ``stages(None)``)
 
 
 class Stage(NamedTuple):
@@ -188,7 +189,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         z = jnp.zeros((), bool)
         env_state = env.reset(key, env_params)[1]
         lane = LaneState(states, env_state, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), z, z,
-                         jax.random.fold_in(key, len(order)), jnp.zeros((n_slots, 2), jnp.uint32))
+                         jax.random.fold_in(key, len(order)), jnp.zeros((n_slots, 2), jnp.uint32), z)
         return next_keys(lane)
 
     def begin_run(lane):
@@ -239,7 +240,8 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     def block_op(name, fn, learn):
         def op(lane, active):
             states = dict(lane.blocks)
-            ctx = _ctx(diagram, name, states, lane, active, block_keys(lane.keys, name), learn)
+            ctx = _ctx(diagram, name, states, lane, active, block_keys(lane.keys, name),
+                       lane.learning if learn is None else learn)
             try:
                 new = fn(states[name], inputs_of(name, states), ctx)
             except DiagramError:
@@ -251,18 +253,21 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
 
         return op
 
-    def stages(learn: bool) -> list:
-        """One cycle as a list of stages; ``learn`` is static (evaluation runs have no fit).
+    def stages(learn: Optional[bool]) -> list:
+        """One cycle as a list of stages.
 
-        Lane stages are per-experiment code; fit and sparse stages run only in the experiments
-        that need them (see :mod:`hrljax.run`).
+        ``learn`` True / False: a learning / evaluation run for every lane (an evaluation cycle
+        has no fit stage); ``None``: each lane's ``LaneState.learning`` says (traced, for per-lane
+        schedules; a lane that is not learning records nothing and is never due to fit). Lane
+        stages are per-experiment code; fit and sparse stages run only in the experiments that
+        need them (see :mod:`hrljax.run`).
         """
         segments: list = [[]]
         cuts: list = []
         for name in order[len(PLACEHOLDER_KINDS):]:
             for phase in block_phases(blocks[name]):
                 if isinstance(phase, FitPhase):
-                    if learn:
+                    if learn is not False:
                         cuts.append(Stage("fit", block=name, phase=phase))
                         segments.append([])
                 elif isinstance(phase, SparsePhase):
@@ -313,7 +318,7 @@ def _check_abstractly(compiled: CompiledDiagram) -> None:
         raise
     except Exception as err:  # noqa: BLE001
         raise DiagramError(f"diagram reset failed: {err}") from None
-    for learn in (False, True):
+    for learn in (False, True, None):
         def cycle(l, learn=learn):
             for st in compiled.stages(learn):
                 if st.kind == "lane":

@@ -95,6 +95,110 @@ def _learner_of(block_state):
     return getattr(core, "learner", block_state)
 
 
+def fit_due(lanes: LaneState, name: str, phase, log=None, log_state=None):
+    """Fit block ``name`` in the lanes that are due; returns ``(lanes, log_state)``.
+
+    Under vmap, a per-lane ``cond`` computes the fit in every lane at every step, and even a
+    batched fit hoisted behind ``jnp.any(due)`` pays for all lanes whenever one is due. Here the
+    due lanes are visited in a ``while_loop``: each iteration slices one lane out, fits it and
+    writes back its (small) non-data state, so the cost is the cost of the fits actually due.
+    Fits on a few steps (``phase.batched``, e.g. one-step TD) run for all lanes at once instead,
+    the due ones keeping the result. ``log(log_state, lanes_mask_or_index, fitted)`` records
+    something after each fit (``fitted``: the block state of one lane, or of all lanes with a
+    mask when batched).
+    """
+    bs = lanes.blocks[name]
+    due = jax.vmap(phase.due)(bs)
+    if phase.batched:
+        def fit_all(carry):
+            bs, ls = carry
+            fitted = jax.vmap(phase.fit)(bs)
+            if log is not None:
+                ls = log(ls, due, fitted)
+            return jax.vmap(mask_inactive)(due, fitted, bs), ls
+
+        bs, log_state = jax.lax.cond(jnp.any(due), fit_all, lambda c: c, (bs, log_state))
+        return lanes._replace(blocks={**lanes.blocks, name: bs}), log_state
+
+    def fit_one(carry):
+        bs, due, ls = carry
+        i = jnp.argmax(due)
+        fitted = phase.fit(jax.tree_util.tree_map(lambda x: x[i], bs))
+        small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), strip_data(bs), strip_data(fitted))
+        if log is not None:
+            ls = log(ls, i, fitted)
+        return restore_data(small, bs), due.at[i].set(False), ls
+
+    def fit_all_due(carry):
+        return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, carry)
+
+    bs, _, log_state = jax.lax.cond(jnp.any(due), fit_all_due, lambda c: c, (bs, due, log_state))
+    return lanes._replace(blocks={**lanes.blocks, name: bs}), log_state
+
+
+def sparse_due(lanes: LaneState, st, active) -> LaneState:
+    """Run a rarely needed block phase (stage ``st``) only in the lanes that need it, one at a time."""
+    which = active & jax.vmap(st.phase.which)(lanes.blocks[st.block])
+
+    def one(carry):
+        small, which = carry
+        i = jnp.argmax(which)
+        lane = restore_data(jax.tree_util.tree_map(lambda x: x[i], small), _zero_data(lanes))
+        new = strip_data(st.fn(lane, jnp.ones((), bool)).blocks[st.block])
+        blocks = {**small.blocks, st.block: jax.tree_util.tree_map(lambda x, y: x.at[i].set(y),
+                                                                   small.blocks[st.block], new)}
+        return small._replace(blocks=blocks), which.at[i].set(False)
+
+    def run_due(lanes):
+        small = jax.lax.while_loop(lambda c: jnp.any(c[1]), one, (strip_data(lanes), which))[0]
+        return restore_data(small, lanes)
+
+    return jax.lax.cond(jnp.any(which), run_due, lambda l: l, lanes)
+
+
+def reset_where(lanes: LaneState, which, start) -> LaneState:
+    """``start(lane, i)`` (a new episode) in the lanes ``which``, one lane at a time.
+
+    Episodes end in a few lanes per cycle; computing every lane's reset at every cycle (as a
+    vmapped reset + select would) costs more than visiting those few lanes.
+    """
+
+    def reset_one(carry):
+        small, which = carry
+        i = jnp.argmax(which)
+        lane = jax.tree_util.tree_map(lambda x: x[i], small)
+        fresh = strip_data(start(lane, i))
+        small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), small, fresh)
+        return small, which.at[i].set(False)
+
+    def reset_due(lanes):
+        small = jax.lax.while_loop(lambda c: jnp.any(c[1]), reset_one, (strip_data(lanes), which))[0]
+        return restore_data(small, lanes)
+
+    return jax.lax.cond(jnp.any(which), reset_due, lambda l: l, lanes)
+
+
+def cycle(stages, lanes: LaneState, active, fit_log=None, fit_logs: dict = None):
+    """One diagram cycle of every lane: lane stages vmapped, fit and sparse stages where due."""
+    fit_logs = dict(fit_logs or {})
+    for st in stages:
+        if st.kind == "lane":
+            lanes = jax.vmap(st.fn)(lanes, active)
+        elif st.kind == "sparse":
+            lanes = sparse_due(lanes, st, active)
+        else:
+            log = None if fit_log is None or st.block not in fit_logs else fit_log(st.block)
+            lanes, ls = fit_due(lanes, st.block, st.phase, log, fit_logs.get(st.block))
+            if st.block in fit_logs:
+                fit_logs[st.block] = ls
+    return lanes, fit_logs
+
+
+def fit_row(fn, block_state) -> jax.Array:
+    """The recorded row ``fn(learner state)`` of a fitted block, flattened to float32."""
+    return jnp.ravel(fn(_learner_of(block_state))).astype(jnp.float32)
+
+
 def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recording()):
     """``run(lanes, n_episodes) -> (lanes, RunMetrics)`` over a batch of lanes (not jitted)."""
     stages = compiled.stages(learn)
@@ -104,112 +208,19 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
     n_rec, n_keep, every, n_points = (len(record.trajectory_experiments), record.trajectory_episodes,
                                       record.trajectory_every, record.trajectory_points)
 
-    def fit_stage(lanes: LaneState, fits: dict, name: str, phase):
-        """Fit ``name`` in the lanes that are due, one lane at a time.
+    def fit_log(name):
+        def log(hist, at, fitted):
+            values, count = hist
+            if jnp.ndim(at) == 0:  # one lane
+                row = fit_row(rec_fit[name], fitted)
+                return values.at[at, count[at]].set(row, mode="drop"), count.at[at].add(1)
+            rows = jax.vmap(lambda b: fit_row(rec_fit[name], b))(fitted)
+            idx = jnp.where(at, count, record.max_fits)
+            return values.at[jnp.arange(values.shape[0]), idx].set(rows, mode="drop"), count + at
+        return log
 
-        Under vmap, a per-lane ``cond`` computes the fit in every lane at every step, and even a
-        batched fit hoisted behind ``jnp.any(due)`` pays for all lanes whenever one is due. Here
-        the due lanes are visited in a ``while_loop``: each iteration slices one lane out,
-        fits it and writes back its (small) non-data state, so the cost is the cost of the fits
-        actually due.
-        """
-        bs = lanes.blocks[name]
-        due = jax.vmap(phase.due)(bs)
-        hist = fits.get(name)
-        if phase.batched:
-            return batched_fit_stage(lanes, fits, name, phase, bs, due, hist)
-
-        def fit_one(carry):
-            bs, due, hist = carry
-            i = jnp.argmax(due)
-            one = jax.tree_util.tree_map(lambda x: x[i], bs)
-            fitted = phase.fit(one)
-            small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), strip_data(bs), strip_data(fitted))
-            if hist is not None:
-                values, count = hist
-                row = jnp.ravel(rec_fit[name](_learner_of(fitted))).astype(jnp.float32)
-                hist = (values.at[i, count[i]].set(row, mode="drop"), count.at[i].add(1))
-            return restore_data(small, bs), due.at[i].set(False), hist
-
-        def fit_due(carry):
-            return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, carry)
-
-        bs, _, hist = jax.lax.cond(jnp.any(due), fit_due, lambda c: c, (bs, due, hist))
-        if hist is not None:
-            fits = {**fits, name: hist}
-        return lanes._replace(blocks={**lanes.blocks, name: bs}), fits
-
-    def batched_fit_stage(lanes, fits, name, phase, bs, due, hist):
-        """All lanes fit at once and the due ones keep the result (cheap, frequent fits)."""
-
-        def fit_all(carry):
-            bs, hist = carry
-            fitted = jax.vmap(phase.fit)(bs)
-            new = jax.vmap(mask_inactive)(due, fitted, bs)
-            if hist is not None:
-                values, count = hist
-                rows = jax.vmap(lambda b: jnp.ravel(rec_fit[name](_learner_of(b))).astype(jnp.float32))(fitted)
-                at = jnp.where(due, count, record.max_fits)
-                hist = (values.at[jnp.arange(values.shape[0]), at].set(rows, mode="drop"), count + due)
-            return new, hist
-
-        bs, hist = jax.lax.cond(jnp.any(due), fit_all, lambda c: c, (bs, hist))
-        if hist is not None:
-            fits = {**fits, name: hist}
-        return lanes._replace(blocks={**lanes.blocks, name: bs}), fits
-
-    def sparse_stage(lanes: LaneState, st, active) -> LaneState:
-        """Run a rarely needed block phase only in the lanes that need it, one at a time."""
-        which = active & jax.vmap(st.phase.which)(lanes.blocks[st.block])
-
-        def one(carry):
-            small, which = carry
-            i = jnp.argmax(which)
-            lane = restore_data(jax.tree_util.tree_map(lambda x: x[i], small), _zero_data(lanes))
-            new = strip_data(st.fn(lane, jnp.ones((), bool)).blocks[st.block])
-            blocks = {**small.blocks, st.block: jax.tree_util.tree_map(lambda x, y: x.at[i].set(y),
-                                                                       small.blocks[st.block], new)}
-            return small._replace(blocks=blocks), which.at[i].set(False)
-
-        def run_due(lanes):
-            small = jax.lax.while_loop(lambda c: jnp.any(c[1]), one, (strip_data(lanes), which))[0]
-            return restore_data(small, lanes)
-
-        return jax.lax.cond(jnp.any(which), run_due, lambda l: l, lanes)
-
-    def cycle(lanes: LaneState, fits: dict, active):
-        for st in stages:
-            if st.kind == "lane":
-                lanes = jax.vmap(st.fn)(lanes, active)
-            elif st.kind == "sparse":
-                lanes = sparse_stage(lanes, st, active)
-            else:
-                lanes, fits = fit_stage(lanes, fits, st.block, st.phase)
-        return lanes, fits
-
-    def reset_all(lanes: LaneState) -> LaneState:
-        return jax.vmap(compiled.reset)(lanes)
-
-    def reset_where(lanes: LaneState, which) -> LaneState:
-        """Start a new episode in the lanes ``which``, one lane at a time.
-
-        Episodes end in a few lanes per cycle; computing every lane's reset at every cycle (as a
-        vmapped reset + select would) costs more than visiting those few lanes.
-        """
-
-        def reset_one(carry):
-            small, which = carry
-            i = jnp.argmax(which)
-            lane = jax.tree_util.tree_map(lambda x: x[i], small)
-            fresh = strip_data(compiled.reset(lane))
-            small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), small, fresh)
-            return small, which.at[i].set(False)
-
-        def reset_due(lanes):
-            small = jax.lax.while_loop(lambda c: jnp.any(c[1]), reset_one, (strip_data(lanes), which))[0]
-            return restore_data(small, lanes)
-
-        return jax.lax.cond(jnp.any(which), reset_due, lambda l: l, lanes)
+    def start_episode(lane, i):
+        return compiled.reset(lane)
 
     def record_obs(traj, lanes, episode, t, mask, n_episodes):
         """Write the current observation of the recorded experiments (episode ``episode``, step ``t``)."""
@@ -225,7 +236,7 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
         n_episodes = jnp.asarray(n_episodes, jnp.int32)
         n = lanes.t.shape[0]
         lanes = jax.vmap(compiled.begin_run)(lanes)
-        lanes = reset_all(lanes)
+        lanes = jax.vmap(compiled.reset)(lanes)
         zf, zi = jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32)
         obs_dim = lanes.blocks[STATE].output.shape[-1]
         traj = jnp.full((n_rec, n_keep, n_points, obs_dim), jnp.nan, jnp.float32)
@@ -242,7 +253,7 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
 
         def body(c):
             active = c.done < n_episodes
-            lanes, fits = cycle(c.lanes, c.fits, active)
+            lanes, fits = cycle(stages, c.lanes, active, fit_log, c.fits)
             ret = c.ret + jnp.where(active, c.disc * lanes.reward, 0.0)
             disc = jnp.where(active, c.disc * gamma, c.disc)
             length = c.length + active.astype(jnp.int32)
@@ -250,7 +261,7 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
             ended = active & lanes.last
             done = c.done + ended.astype(jnp.int32)
             restart = ended & (done < n_episodes)
-            lanes = reset_where(lanes, restart)
+            lanes = reset_where(lanes, restart, start_episode)
             traj = record_obs(traj, lanes, done, jnp.zeros_like(length), restart, n_episodes)
             return _Loop(
                 lanes, done,

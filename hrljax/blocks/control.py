@@ -148,13 +148,15 @@ def control_block(
         ret = c.ep_return + c.ep_discount * ctx.reward
         n_rows, ep_count = c.n_rows, c.ep_count
         steps, episodes = state.data
-        if ctx.learn:  # data is only ever read by a fit, and evaluation runs never fit
+        learning = ctx.learn is not False  # True, or a traced per-lane flag (per-lane schedules)
+        keep = recorded & ctx.learn if learning else None  # rows are kept only while learning
+        if learning:  # data is only ever read by a fit, and evaluation runs never fit
             if step_capacity:
                 row = StepBuffer(c.s_pending, c.a_pending, ctx.reward, s,
                                  ctx.absorbing | term, ctx.last | local_last)
-                at = jnp.where(recorded, n_rows, step_capacity)  # out of range -> dropped
+                at = jnp.where(keep, n_rows, step_capacity)  # out of range -> dropped
                 steps = jax.tree_util.tree_map(lambda buf, x: buf.at[at].set(x, mode="drop"), steps, row)
-            at = jnp.where(recorded & ep_end, ep_count, episode_capacity)
+            at = jnp.where(keep & ep_end, ep_count, episode_capacity)
             info = learner.episode_info(c.learner)
             episodes = EpisodeTable(
                 J=episodes.J.at[at].set(ret, mode="drop"),
@@ -162,8 +164,8 @@ def control_block(
             )
         n_rows = jnp.where(recorded, n_rows + 1, n_rows)
         ep_count = jnp.where(recorded & ep_end, ep_count + 1, ep_count)
-        if ctx.learn:
-            due = recorded & ((n_rows == n_steps_per_fit) if by_steps else (ep_count == n_episodes_per_fit))
+        if learning:
+            due = keep & ((n_rows == n_steps_per_fit) if by_steps else (ep_count == n_episodes_per_fit))
         else:
             due = jnp.zeros((), bool)
         new_core = c._replace(

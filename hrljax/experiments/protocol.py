@@ -1,12 +1,13 @@
 """The thesis protocol (spec §11.1): evaluate, then ``epochs`` x (learn, evaluate).
 
-Every experiment runs inside one jitted ``learn`` and one jitted ``evaluate`` program (compiled
-once, reused every epoch); the Python loop only walks the epochs for the progress bar, and — when
-asked — writes a checkpoint after every completed epoch and records trajectories and high-level
-parameters (through the runner's :class:`~hrljax.run.Recording`).
+Every experiment runs the whole schedule at its own pace inside one jitted program
+(:mod:`hrljax.schedule`: per-lane segment counters, the batch shrinking for long tails); the
+Python loop only walks the *sync points* (every ``sync_every`` epochs), where the progress bar
+moves, a checkpoint is written when asked, and trajectories and high-level parameters recorded
+through the runner's :class:`~hrljax.run.Recording` are collected.
 
-**Checkpoints and resume.** With ``checkpoint=DIR`` the state after each completed evaluation
-point (0 = the initial evaluation, then one per epoch) goes to ``DIR/epoch-XXXX.{npz,json}``
+**Checkpoints and resume.** With ``checkpoint=DIR`` the state at each sync point (every lane has
+completed the same evaluation point) goes to ``DIR/epoch-XXXX.{npz,json}``
 (:mod:`hrljax.checkpoint`): the runner state without its dataset buffers (``data`` fields; a
 learning run starts by emptying them, and the flat GPOMDP's buffer is 840 MB for 100
 experiments), the curves and recordings so far, the lane-step count and a divergence mask. With
@@ -14,9 +15,9 @@ experiments), the curves and recordings so far, the lane-step count and a diverg
 match; the rest of the run is the same computation on the same state, so it ends with the same
 arrays as an uninterrupted run.
 
-**Divergence.** After every run the learner parameters (every floating leaf under a control
+**Divergence.** At every sync point the learner parameters (every floating leaf under a control
 block's ``learner``) and the run's ``J``/``L`` of every experiment are checked; an experiment with
-a NaN/inf anywhere is marked in ``Results.diverged`` from then on. The lanes are independent under
+a NaN/inf anywhere (or a NaN/inf return in a learning episode) is marked in ``Results.diverged`` from then on. The lanes are independent under
 ``vmap``, so the others carry on unchanged; a diverged experiment still runs (masked lanes would
 change nothing for the others) and callers exclude its rows from the means.
 """
@@ -39,6 +40,7 @@ from hrljax.checkpoint import CheckpointError, load_checkpoint, read_manifest, r
 from hrljax.compile import compile_diagram
 from hrljax.experiments.ship_steering import Experiment
 from hrljax.run import Recording, Runner
+from hrljax.schedule import SHRINK_SIZES, Plan, ScheduleRunner, sync_points
 
 THESIS_TRAJECTORY_POINTS = (0, 3, 12, 24)
 
@@ -136,7 +138,7 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
                  trajectory_points: Sequence[int] = THESIS_TRAJECTORY_POINTS, checkpoint: Optional[str] = None,
                  resume: bool = False, campaign: Optional[str] = None,
                  on_epoch: Optional[Callable[[int], None]] = None,
-                 transform_state: Optional[Callable] = None) -> Results:
+                 transform_state: Optional[Callable] = None, sync_every: int = 5) -> Results:
     """Run ``exp`` for ``n_experiments`` experiments and return its evaluation curves.
 
     Args:
@@ -145,11 +147,14 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
       record: a :class:`~hrljax.run.Recording` for the runner built here (ignored with ``runner``,
         which carries its own); trajectories are kept for the evaluation points
         ``trajectory_points`` (thesis: 0, 3, 12, 24), fitted parameters for every learning run.
-      checkpoint: directory for a checkpoint after each completed evaluation point.
+      sync_every: epochs between sync points. Between two, every experiment runs the schedule at
+        its own pace (:mod:`hrljax.schedule`); at each, all have completed the same evaluation
+        point, the progress bar shows it and the checkpoint (if any) is written.
+      checkpoint: directory for a checkpoint at each sync point.
       resume: continue after the newest checkpoint in ``checkpoint`` if there is one (its
         campaign and settings must match, else :class:`~hrljax.checkpoint.CheckpointError`).
       campaign: the campaign name stored in (and checked against) the checkpoints.
-      on_epoch: ``on_epoch(point)`` after evaluation point ``point`` is complete (and checkpointed);
+      on_epoch: ``on_epoch(point)`` at each sync point ``point`` (after its checkpoint);
         raising :class:`Stopped` there stops the run (the checkpoint stays).
       transform_state: applied once to the freshly initialised state (fault injection in tests).
     """
@@ -173,6 +178,7 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
         "algorithm": exp.algorithm, "domain": exp.domain, "preset": exp.preset, "experiments": n_experiments,
         "first_experiment": first_experiment, "epochs": epochs, "seed": seed, "learn_episodes": learn_episodes,
         "eval_episodes": eval_episodes, "record": _record_settings(record), "trajectory_points": list(points),
+        "sync_every": sync_every,
     }
 
     fresh = runner.init()
@@ -203,28 +209,46 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
             resumed_from = int(read_manifest(prefix)["epoch"])
             start_point = resumed_from + 1
 
-    compile_s = runner.compile(state) if not runner.compile_s else 0.0
+    sched = schedule_runner(runner, Plan(epochs, learn_episodes, eval_episodes, points))
+    compile_before = sched.compile_s
     J, L = progress_tree["J"], progress_tree["L"]
     diverged = progress_tree["diverged"]
     fits = progress_tree["fits"]  # name -> [experiments, epochs, max_fits, d]
     lane_steps = int(progress_tree["lane_steps"])
     wall_before = float(progress_tree["wall_s"])
 
-    bar = _progress(epochs, progress, f"{exp.algorithm}/{exp.domain}", initial=max(start_point - 1, 0))
-    for point in range(start_point, epochs + 1):
-        if point > 0:
-            state, ml = runner.learn(state, learn_episodes)
-            lane_steps += int(np.asarray(ml.lane_steps, np.int64).sum())
-            diverged |= ~(np.isfinite(np.asarray(ml.J)) & np.isfinite(np.asarray(ml.L)))
-            _keep_fits(fits, ml, point, n_experiments, epochs)
-        state, m = runner.evaluate(state, eval_episodes)
-        J[:, point], L[:, point] = np.asarray(m.J), np.asarray(m.L)
-        lane_steps += int(np.asarray(m.lane_steps, np.int64).sum())
-        if point in points and "trajectories" in progress_tree["records"]:
-            traj = getattr(m, "trajectories", None)
-            if traj is not None:
-                progress_tree["records"]["trajectories"][points.index(point)] = np.asarray(traj)
-        diverged |= diverged_lanes(state, m.J, m.L)
+    done_point = start_point - 1
+    bar = _progress(epochs, progress, f"{exp.algorithm}/{exp.domain}", initial=max(done_point, 0))
+    if bar is not None:
+        def on_progress(min_segment):
+            epochs_done = max((min_segment + 1) // 2 - 1, 0)
+            if epochs_done > bar.n:
+                bar.update(epochs_done - bar.n)
+        sched.on_progress = on_progress
+    else:
+        sched.on_progress = None
+    for point in sync_points(epochs, sync_every, done_point):
+        carry = sched.start(state, max(2 * done_point + 1, 0))
+        if not sched.compile_s:
+            sched.compile(carry)
+        carry = sched.run_to(carry, point)
+        state = carry.lanes.state
+        chunk = slice(done_point + 1, point + 1)
+        Jc, Lc = sched.curves(carry)
+        J[:, chunk], L[:, chunk] = Jc[:, chunk], Lc[:, chunk]
+        lane_steps += int(np.asarray(carry.lanes.steps, np.int64).sum())
+        diverged |= np.asarray(carry.lanes.learn_bad) | diverged_lanes(state, J[:, chunk], L[:, chunk])
+        for name, hist in carry.lanes.fit_hist.items():
+            if name not in fits:
+                fits[name] = np.full((n_experiments,) + tuple(hist.shape[1:]), np.nan, np.float32)
+            e0 = max(done_point + 1, 1)  # learning epochs e0..point live at index e - 1
+            fits[name][:, e0 - 1:point] = np.asarray(hist)[:, e0 - 1:point]
+        if "trajectories" in progress_tree["records"]:
+            traj = sched.trajectories_of(carry)
+            for k, p in enumerate(points):
+                if done_point < p <= point:
+                    progress_tree["records"]["trajectories"][k] = traj[k]
+        done_point = point
         if checkpoint is not None:
             os.makedirs(checkpoint, exist_ok=True)
             progress_tree.update(J=J, L=L, diverged=diverged, fits=fits,
@@ -236,16 +260,18 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
             for old in glob.glob(os.path.join(checkpoint, "epoch-*.json")):
                 if old[:-5] != prefix:
                     remove_checkpoint(old[:-5])
-        if bar is not None and point > 0:
+        if bar is not None:
             ok = ~diverged
             bar.set_postfix(J=f"{J[ok, point].mean():.1f}" if ok.any() else "nan",
                             L=f"{L[ok, point].mean():.0f}" if ok.any() else "nan")
-            bar.update(1)
+            bar.update(point - bar.n)
         if on_epoch is not None:
             on_epoch(point)
     if bar is not None:
         bar.close()
+    sched.on_progress = None
     jax.block_until_ready(state)
+    compile_s = sched.compile_s - compile_before
 
     records = None
     if record is not None:
@@ -257,6 +283,14 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
             records[f"fits/{name}"] = compact_fits(f)
     wall = wall_before + time.perf_counter() - t_start
     return Results(J, L, wall, compile_s, lane_steps, state, diverged, records, resumed_from)
+
+
+def schedule_runner(runner: Runner, plan: Plan) -> ScheduleRunner:
+    """The :class:`~hrljax.schedule.ScheduleRunner` of ``runner`` for ``plan`` (built once, kept)."""
+    cache = runner.__dict__.setdefault("_schedules", {})
+    if plan not in cache:
+        cache[plan] = ScheduleRunner(runner.compiled, plan, runner.n_experiments, runner.record, SHRINK_SIZES)
+    return cache[plan]
 
 
 def load_checkpoint_manifest(prefix: str, campaign: str, settings: dict) -> dict:

@@ -408,6 +408,9 @@ def _campaign_table(ld: Loaded) -> List[str]:
         lines.append(f"**Diverged** (NaN/inf parameters or returns; excluded from every mean, band and figure): "
                      f"experiments {', '.join(map(str, div))} — the means below are over {st['n']} experiments.")
         lines.append("")
+        note = _divergence_note(ld)
+        if note:
+            lines += [note, ""]
     if st["n"] == 0:
         lines += ["Every experiment diverged; nothing to average.", ""]
         return lines
@@ -430,6 +433,34 @@ def _campaign_table(ld: Loaded) -> List[str]:
 
 def _verdict(ok: Optional[bool]) -> str:
     return {True: "**agrees**", False: "**differs**", None: "**not checked** (campaign missing)"}[ok]
+
+
+def _divergence_note(ld: Loaded) -> str:
+    """What the recorded parameters say about how a campaign's experiments diverged."""
+    f = ld.records.get("fits/agent")
+    if f is None or f.size == 0 or ld.ok.all():
+        return ""
+    sig = f[~ld.ok, :, 0]
+    # NaN is also the padding after the last fit: count it only where a finite value follows
+    later_finite = np.flip(np.logical_or.accumulate(np.flip(np.isfinite(sig), axis=1), axis=1), axis=1)
+    bad = np.isinf(sig) | (np.isnan(sig) & np.roll(later_finite, -1, axis=1) & (np.arange(sig.shape[1]) <
+                                                                             sig.shape[1] - 1))
+    hit = bad.any(axis=1)
+    if not hit.any():
+        return ""
+    first = np.array([int(np.argmax(row)) for row in bad[hit]])
+    inf_first = np.array([np.isinf(sig[hit][i, j]) for i, j in enumerate(first)])
+    text = (f"{int(hit.sum())} of the {int((~ld.ok).sum())} diverged experiments have a non-finite distribution σ "
+            f"after fit {int(np.min(first)) + 1}–{int(np.max(first)) + 1} (median {int(np.median(first)) + 1}); "
+            f"{int(inf_first.sum())} of them start with σ = +inf.")
+    if ld.campaign.algorithm in ("rwr", "reps") and inf_first.any():
+        text += (" A weighted-MLE fit gives σ = +inf when one episode's weight dominates the batch: the unbiased "
+                 "variance divides by Σd − Σd²/Σd, which cancels to exactly 0 in float32 once the other weights "
+                 "fall below float32 resolution (e.g. one episode reaching the gate at J ≈ −70 among 19 failures at "
+                 "J = −100 gives the others d = exp(−0.7·30) ≈ 7.6e-10 under RWR's β = 0.7); in float64, as in the "
+                 "2018 code, the denominator is ≈ 2.9e-8 and σ stays finite. A numerical difference of ours, "
+                 "reported, not tuned away.")
+    return text
 
 
 def _no_learning_note(k, ld: Loaded) -> str:
@@ -458,6 +489,10 @@ def _statements(loaded: Dict[str, Loaded]) -> List[str]:
         v = st[k]["t90"]
         return math.inf if v is None else v
 
+    def _n(k):  # name the sample size where experiments were excluded
+        total = main[k].J.shape[0]
+        return "" if st[k]["n"] == total else f" (over the {st[k]['n']} of {total} experiments that did not diverge)"
+
     def t90s(k):
         v = st[k]["t90"]
         return "never" if v is None else str(v)
@@ -474,7 +509,7 @@ def _statements(loaded: Dict[str, Loaded]) -> List[str]:
     if all(k in st for k in keys_pg + keys_bb):
         learned = all(st[k]["t90"] is not None for k in keys_pg)
         slow = learned and max(t90(k) for k in keys_bb) < min(t90(k) for k in keys_pg)
-        nums = ", ".join(f"{LABELS[k[0]]} t90 {t90s(k)}, final {_fmt(st[k]['final'], st[k]['final_h'])}, "
+        nums = ", ".join(f"{LABELS[k[0]]}{_n(k)} t90 {t90s(k)}, final {_fmt(st[k]['final'], st[k]['final_h'])}, "
                          f"last-5-epoch change {st[k]['last5']:+.1f}" for k in keys_pg + keys_bb)
         out += [f"1. *Flat PGPE and GPOMDP converge much more slowly than the others* (check: both flat "
                 f"policy-gradient curves improve, and reach t90 later than both REPS and RWR) — {_verdict(slow)}. "
@@ -498,7 +533,7 @@ def _statements(loaded: Dict[str, Loaded]) -> List[str]:
             if sig is not None and len(sig) > 1:
                 sig_txt = f", distribution σ (mean over weights) {sig[0]:.3f} after the first fit → {sig[-1]:.3f} after the last"
             ok &= fast and plateau and (below or ref not in st)
-            parts.append(f"{LABELS[k[0]]}: t90 {t90s(k)}, last-5-epoch change {st[k]['last5']:+.1f}, final "
+            parts.append(f"{LABELS[k[0]]}{_n(k)}: t90 {t90s(k)}, last-5-epoch change {st[k]['last5']:+.1f}, final "
                          f"{_fmt(st[k]['final'], st[k]['final_h'])}{sig_txt}")
         out += [f"2. *REPS and RWR find the gate fast but converge prematurely* (check: t90 ≤ 5, a plateau "
                 f"(|last-5-epoch change| < 2) below H-PGPE's final J by more than 5) — {_verdict(ok)}. "

@@ -1,0 +1,315 @@
+"""Per-experiment schedules: every lane runs the whole evaluate / learn / evaluate ... protocol
+(spec §11.1) at its own pace, and the batch shrinks as lanes finish.
+
+In lock-step runs (:class:`hrljax.run.Runner`) an epoch lasts as long as its slowest experiment:
+a lane whose episodes reach the 5000-step horizon keeps 99 finished lanes waiting, and a batched
+cycle costs nearly as much for one active lane as for a hundred. Here
+
+* each lane walks the segments ``0, 1, 2, ...`` of the schedule — segment ``2p`` is evaluation
+  point ``p`` (``eval_episodes`` episodes), segment ``2e - 1`` the learning run of epoch ``e``
+  (``learn_episodes`` episodes) — with its own segment counter; the cycle is the learning cycle
+  with a traced per-lane learning flag (``CompiledDiagram.stages(None)``), so a lane in an
+  evaluation segment records nothing and never fits;
+* a call runs every lane up to a *sync point* (a segment boundary; checkpoints and the progress
+  bar live there), and returns early when few lanes are still active; the driver then moves those
+  lanes into a smaller batch (sizes ``SHRINK_SIZES``, each compiled once) and carries on, so a long
+  tail of one slow experiment costs a small batch's cycle, not a hundred-lane one.
+
+A smaller batch is only compiled for a tail that has already lasted ``grace_cycles`` cycles at
+the current size (so short tails never pay a compilation). Every decision depends on the lanes'
+state only, never on wall time: the same settings give the same numbers, and a run resumed from a
+sync point repeats the uninterrupted one exactly. Experiment values do not depend on the other
+lanes; a different batch size may round a reduction differently (1 ulp), see the README.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable, NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hrljax.blocks.base import restore_data, strip_data
+from hrljax.blocks.placeholders import STATE
+from hrljax.compile import CompiledDiagram, LaneState
+from hrljax.run import Recording, cycle, fit_row, reset_where
+
+SHRINK_SIZES = (16, 2)
+GRACE_CYCLES = 100_000
+_NEVER = np.iinfo(np.int32).max
+
+
+class Lanes(NamedTuple):
+    """Per-lane carry of a schedule run (every leaf has the batch as its leading axis)."""
+
+    state: LaneState
+    experiment: jax.Array  # int32: the lane's experiment index within the full batch
+    segment: jax.Array  # int32: the segment being run
+    done: jax.Array  # int32: episodes completed in the segment
+    starting: jax.Array  # bool: the segment has not started yet (begin_run + reset pending)
+    ret: jax.Array  # float32: discounted return of the current episode so far
+    disc: jax.Array  # float32: gamma^t
+    length: jax.Array  # int32: steps of the current episode
+    J_sum: jax.Array  # float32 [points]: sum over an evaluation's episodes of the return
+    L_sum: jax.Array  # float32 [points]: sum of their lengths
+    learn_bad: jax.Array  # bool: a learning episode's return was NaN/inf
+    steps: jax.Array  # int32: env steps executed in this chunk
+    fit_count: dict  # block -> int32: fits recorded in the current learning run
+    fit_hist: dict  # block -> float32 [epochs, max_fits, d], NaN-padded
+
+
+class Carry(NamedTuple):
+    lanes: Lanes
+    traj: jax.Array  # float32 [points recorded, experiments recorded, episodes, samples, obs]
+
+
+class Plan(NamedTuple):
+    """The static schedule of a run."""
+
+    epochs: int
+    learn_episodes: int
+    eval_episodes: int
+    trajectory_points: tuple = ()  # evaluation points whose last episodes are recorded
+
+    @property
+    def n_segments(self) -> int:
+        return 2 * self.epochs + 1
+
+
+def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Recording()):
+    """``advance(carry, stop, min_active, max_cycles) -> carry`` (not jitted).
+
+    Runs the lanes whose segment is below ``stop`` until none is, or until at most
+    ``min_active`` are (and at least one cycle ran), or for ``max_cycles`` cycles.
+    """
+    stages = compiled.stages(None)
+    gamma = compiled.env.gamma
+    rec_fit = dict(record.fit_params)
+    n_rec, n_keep, every, n_samples = (len(record.trajectory_experiments), record.trajectory_episodes,
+                                       record.trajectory_every, record.trajectory_points)
+    rec_exps = jnp.asarray(record.trajectory_experiments, jnp.int32)
+    point_slot = np.full(plan.epochs + 1, -1, np.int32)
+    for k, p in enumerate(plan.trajectory_points):
+        point_slot[p] = k
+    point_slot = jnp.asarray(point_slot)
+    n_points = plan.epochs + 1
+
+    def episodes_of(segment):
+        return jnp.where(segment % 2 == 1, plan.learn_episodes, plan.eval_episodes)
+
+    def fit_log(name):
+        def log(ls, at, fitted):
+            hist, count, segment = ls
+            epoch = (segment + 1) // 2 - 1
+            if jnp.ndim(at) == 0:  # one lane
+                row = fit_row(rec_fit[name], fitted)
+                return hist.at[at, epoch[at], count[at]].set(row, mode="drop"), count.at[at].add(1), segment
+            rows = jax.vmap(lambda b: fit_row(rec_fit[name], b))(fitted)
+            idx = jnp.where(at, count, record.max_fits)
+            hist = hist.at[jnp.arange(hist.shape[0]), epoch, idx].set(rows, mode="drop")
+            return hist, count + at, segment
+        return log
+
+    def start(lanes: Lanes, which) -> Lanes:
+        """A new episode in the lanes ``which``; a new segment (begin_run) where ``starting``."""
+        def start_one(lane, i):
+            fresh = compiled.begin_run(lane)
+            lane = jax.tree_util.tree_map(lambda a, b: jnp.where(lanes.starting[i], a, b), fresh, lane)
+            return compiled.reset(lane._replace(learning=lanes.segment[i] % 2 == 1))
+
+        state = reset_where(lanes.state, which, start_one)
+        counts = {k: jnp.where(which & lanes.starting, 0, v) for k, v in lanes.fit_count.items()}
+        return lanes._replace(state=state, starting=lanes.starting & ~which, fit_count=counts)
+
+    def record_obs(traj, lanes: Lanes, segment, episode, t, mask):
+        """The current observation of the recorded experiments, in their evaluation points."""
+        if n_rec == 0 or not plan.trajectory_points:
+            return traj
+        hit = lanes.experiment[None, :] == rec_exps[:, None]  # [recorded, lanes]
+        pos = jnp.argmax(hit, axis=1)
+        present = jnp.any(hit, axis=1)
+        obs = lanes.state.blocks[STATE].output[pos]
+        seg, ep, tt, m = segment[pos], episode[pos], t[pos], mask[pos]
+        slot = jnp.where(seg % 2 == 0, point_slot[seg // 2], -1)
+        k = ep - (plan.eval_episodes - n_keep)
+        j = tt // every
+        ok = present & m & (slot >= 0) & (k >= 0) & (tt % every == 0) & (j < n_samples)
+        big = len(plan.trajectory_points)
+        return traj.at[jnp.where(ok, slot, big), jnp.arange(n_rec), k, j].set(obs, mode="drop")
+
+    def advance(carry: Carry, stop, min_active, max_cycles) -> Carry:
+        lanes, traj = carry
+        stop = jnp.asarray(stop, jnp.int32)
+        first = lanes.starting & (lanes.segment < stop)
+        lanes = start(lanes, first)
+        traj = record_obs(traj, lanes, lanes.segment, lanes.done, jnp.zeros_like(lanes.length), first)
+
+        def cond(c):
+            lanes, _, n = c
+            n_active = jnp.sum(lanes.segment < stop)
+            return (n_active > 0) & ((n == 0) | (n_active > min_active)) & (n < max_cycles)
+
+        def body(c):
+            lanes, traj, n = c
+            active = lanes.segment < stop
+            logs = {k: (lanes.fit_hist[k], lanes.fit_count[k], lanes.segment) for k in rec_fit}
+            state, logs = cycle(stages, lanes.state, active, fit_log, logs)
+            ret = lanes.ret + jnp.where(active, lanes.disc * state.reward, 0.0)
+            disc = jnp.where(active, lanes.disc * gamma, lanes.disc)
+            length = lanes.length + active.astype(jnp.int32)
+            lanes = lanes._replace(state=state, fit_hist={k: v[0] for k, v in logs.items()},
+                                   fit_count={k: v[1] for k, v in logs.items()})
+            traj = record_obs(traj, lanes, lanes.segment, lanes.done, length, active)
+            ended = active & state.last
+            evaluating = lanes.segment % 2 == 0
+            point = jax.nn.one_hot(lanes.segment // 2, n_points, dtype=bool) & (ended & evaluating)[:, None]
+            done = lanes.done + ended.astype(jnp.int32)
+            seg_end = ended & (done >= episodes_of(lanes.segment))
+            segment = lanes.segment + seg_end.astype(jnp.int32)
+            done = jnp.where(seg_end, 0, done)
+            lanes = lanes._replace(
+                segment=segment, done=done, starting=lanes.starting | seg_end,
+                ret=jnp.where(ended, 0.0, ret), disc=jnp.where(ended, 1.0, disc),
+                length=jnp.where(ended, 0, length),
+                J_sum=lanes.J_sum + jnp.where(point, ret[:, None], 0.0),
+                L_sum=lanes.L_sum + jnp.where(point, length[:, None].astype(jnp.float32), 0.0),
+                learn_bad=lanes.learn_bad | (ended & ~evaluating & ~jnp.isfinite(ret)),
+                steps=lanes.steps + active.astype(jnp.int32),
+            )
+            again = ended & (segment < stop)
+            lanes = start(lanes, again)
+            traj = record_obs(traj, lanes, segment, done, jnp.zeros_like(length), again)
+            return lanes, traj, n + 1
+
+        lanes, traj, _ = jax.lax.while_loop(cond, body, (lanes, traj, jnp.zeros((), jnp.int32)))
+        return Carry(lanes, traj)
+
+    return advance
+
+
+class ScheduleRunner:
+    """Runs a :class:`Plan` for ``n_experiments`` experiments, each lane at its own pace.
+
+    ``start(state)`` wraps freshly initialised (or checkpointed) lane states at a sync point;
+    ``run_to(carry, point)`` runs every experiment through evaluation point ``point`` (shrinking
+    the batch for long tails); ``results(carry)`` reads the curves. Compiled programs (one per
+    batch size) are kept and reused; ``compile_s`` adds up their compile times.
+    """
+
+    def __init__(self, compiled: CompiledDiagram, plan: Plan, n_experiments: int,
+                 record: Recording = Recording(), shrink_sizes: Sequence[int] = SHRINK_SIZES,
+                 grace_cycles: int = GRACE_CYCLES):
+        if plan.epochs < 0 or plan.learn_episodes < 1 or plan.eval_episodes < 1:
+            raise ValueError(f"Plan: epochs must be >= 0 and episodes >= 1, got {plan}")
+        if record.trajectory_episodes > plan.eval_episodes and record.trajectory_experiments:
+            raise ValueError(f"Recording.trajectory_episodes ({record.trajectory_episodes}) exceeds the "
+                             f"evaluation episodes ({plan.eval_episodes})")
+        if grace_cycles < 0:
+            raise ValueError(f"grace_cycles must be >= 0, got {grace_cycles}")
+        self.compiled, self.plan, self.n_experiments, self.record = compiled, plan, n_experiments, record
+        self.sizes = tuple(sorted({int(s) for s in shrink_sizes if 0 < int(s) < n_experiments}, reverse=True))
+        self.grace_cycles = int(grace_cycles)
+        self._advance = jax.jit(make_advance(compiled, plan, record))
+        self._programs: dict = {}
+        self._gather = jax.jit(lambda tree, idx: jax.tree_util.tree_map(lambda x: x[idx], tree))
+        self._scatter = jax.jit(lambda full, part, idx: jax.tree_util.tree_map(
+            lambda f, p: f.at[idx].set(p, mode="drop"), full, part))
+        self.compile_s = 0.0
+        self.on_progress: Optional[Callable[[int], None]] = None
+
+    # -- carry -------------------------------------------------------------------------------
+    def start(self, state: LaneState, segment: int = 0) -> Carry:
+        """The carry for lane states ``state`` about to start ``segment`` (a sync point)."""
+        n = self.n_experiments
+        p = self.plan.epochs + 1
+        zi, zf = jnp.zeros((n,), jnp.int32), jnp.zeros((n,), jnp.float32)
+        one_lane = jax.tree_util.tree_map(lambda x: x[0], state.blocks)
+        hist, count = {}, {}
+        for name, fn in self.record.fit_params.items():
+            d = jax.eval_shape(lambda b: fit_row(fn, b), one_lane[name]).shape[0]
+            hist[name] = jnp.full((n, max(self.plan.epochs, 1), self.record.max_fits, d), jnp.nan, jnp.float32)
+            count[name] = zi
+        lanes = Lanes(state, jnp.arange(n, dtype=jnp.int32), zi + segment, zi, jnp.ones((n,), bool), zf, zf + 1.0,
+                      zi, jnp.zeros((n, p), jnp.float32), jnp.zeros((n, p), jnp.float32), jnp.zeros((n,), bool),
+                      zi, count, hist)
+        obs_dim = state.blocks[STATE].output.shape[-1]
+        traj = jnp.full((len(self.plan.trajectory_points), len(self.record.trajectory_experiments),
+                         self.record.trajectory_episodes, self.record.trajectory_points, obs_dim), jnp.nan, jnp.float32)
+        return Carry(lanes, traj)
+
+    # -- running -------------------------------------------------------------------------------
+    def _program(self, carry: Carry):
+        size = int(carry.lanes.segment.shape[0])
+        if size not in self._programs:
+            t0 = time.perf_counter()
+            i = jnp.int32(0)
+            self._programs[size] = self._advance.lower(carry, i, i, i).compile()
+            self.compile_s += time.perf_counter() - t0
+        return self._programs[size]
+
+    def compile(self, carry: Carry) -> float:
+        """Compile the full-batch program ahead of time; returns the seconds spent."""
+        before = self.compile_s
+        self._program(carry)
+        return self.compile_s - before
+
+    def _call(self, carry, stop, min_active, max_cycles) -> Carry:
+        out = self._program(carry)(carry, jnp.int32(stop), jnp.int32(min_active), jnp.int32(max_cycles))
+        if self.on_progress is not None:
+            self.on_progress(int(np.min(np.asarray(out.lanes.segment))))
+        return out
+
+    @staticmethod
+    def _n_active(carry: Carry, stop: int) -> int:
+        return int(np.sum(np.asarray(carry.lanes.segment) < stop))
+
+    def run_to(self, carry: Carry, point: int) -> Carry:
+        """Run every experiment through evaluation point ``point`` (segment ``2 point``)."""
+        if not 0 <= point <= self.plan.epochs:
+            raise ValueError(f"point must be in [0, {self.plan.epochs}], got {point}")
+        return self._run(carry, 2 * point + 1, 0)
+
+    def _run(self, carry: Carry, stop: int, level: int) -> Carry:
+        if level >= len(self.sizes) or self.sizes[level] >= carry.lanes.segment.shape[0]:
+            smaller = None
+        else:
+            smaller = self.sizes[level]
+        if smaller is None:
+            return self._call(carry, stop, 0, _NEVER)
+        carry = self._call(carry, stop, smaller, _NEVER)
+        if self._n_active(carry, stop) == 0:
+            return carry
+        carry = self._call(carry, stop, 0, self.grace_cycles)  # a short tail is not worth a compilation
+        if self._n_active(carry, stop) == 0:
+            return carry
+        active = np.flatnonzero(np.asarray(carry.lanes.segment) < stop)
+        if len(active) > smaller:  # more than fit (only when grace_cycles is 0)
+            return self._call(carry, stop, 0, _NEVER)
+        size = int(carry.lanes.segment.shape[0])
+        idx = np.concatenate([active, np.full(smaller - len(active), active[0])]).astype(np.int32)
+        part = self._gather(carry.lanes, jnp.asarray(idx))
+        pad = jnp.arange(smaller) >= len(active)
+        part = part._replace(segment=jnp.where(pad, stop, part.segment))  # padding lanes never run
+        small = self._run(Carry(part, carry.traj), stop, level + 1)
+        back = np.where(np.arange(smaller) < len(active), idx, size).astype(np.int32)  # padding -> dropped
+        lanes = self._scatter(carry.lanes, small.lanes, jnp.asarray(back))
+        return Carry(lanes, small.traj)
+
+    # -- results -------------------------------------------------------------------------------
+    def curves(self, carry: Carry):
+        """``J``, ``L`` ``[experiments, points]`` (means over each evaluation's episodes)."""
+        lanes = carry.lanes
+        n = float(self.plan.eval_episodes)
+        return np.asarray(lanes.J_sum) / n, np.asarray(lanes.L_sum) / n
+
+    def trajectories_of(self, carry: Carry) -> np.ndarray:
+        return np.asarray(carry.traj)
+
+
+def sync_points(epochs: int, every: int, after: int = -1) -> list:
+    """The evaluation points after point ``after`` at which every lane is synchronised: every
+    ``every`` epochs, and the last one (``after = -1``: nothing has run yet)."""
+    if every < 1:
+        raise ValueError(f"sync_every must be >= 1 epoch, got {every}")
+    return [p for p in list(range(every, epochs, every)) + [epochs] if p > after]
