@@ -202,9 +202,6 @@ class ScheduleRunner:
                  grace_cycles: int = GRACE_CYCLES):
         if plan.epochs < 0 or plan.learn_episodes < 1 or plan.eval_episodes < 1:
             raise ValueError(f"Plan: epochs must be >= 0 and episodes >= 1, got {plan}")
-        if record.trajectory_episodes > plan.eval_episodes and record.trajectory_experiments:
-            raise ValueError(f"Recording.trajectory_episodes ({record.trajectory_episodes}) exceeds the "
-                             f"evaluation episodes ({plan.eval_episodes})")
         if grace_cycles < 0:
             raise ValueError(f"grace_cycles must be >= 0, got {grace_cycles}")
         self.compiled, self.plan, self.n_experiments, self.record = compiled, plan, n_experiments, record

@@ -175,7 +175,8 @@ def run_campaign(c: Campaign, out: str, args, log=print, on_epoch=None) -> dict:
     runner = cached_runner(c, exp, args.experiments, args.seed, settings["learn_episodes"])
     res = run_protocol(exp, args.experiments, args.epochs, args.seed, 0, progress=not args.no_progress,
                        learn_episodes=args.learn_episodes, eval_episodes=args.eval_episodes, runner=runner,
-                       checkpoint=ckpt, resume=args.resume, campaign=c.name, on_epoch=on_epoch)
+                       checkpoint=ckpt, resume=args.resume, campaign=c.name, on_epoch=on_epoch,
+                       sync_every=getattr(args, "sync_every", 5))
     ns = argparse.Namespace(algorithm=c.algorithm, domain=c.domain, experiments=args.experiments,
                             first_experiment=0, epochs=args.epochs, seed=args.seed,
                             learn_episodes=args.learn_episodes, eval_episodes=args.eval_episodes)
@@ -759,8 +760,11 @@ def build_parser(prog: str = "reproduce_thesis.py") -> argparse.ArgumentParser:
     p.add_argument("--preset", default="thesis", metavar="NAME",
                    help=f"preset of the main campaigns: one of {', '.join(PRESETS)}; the comparison campaigns use "
                    "the other one (default thesis)")
+    p.add_argument("--sync-every", type=int, default=5, metavar="N",
+                   help="epochs between sync points (checkpoint, progress bar); in between every experiment runs "
+                   "at its own pace (default 5)")
     p.add_argument("--resume", action="store_true",
-                   help="keep finished campaigns and continue interrupted ones from their last completed epoch")
+                   help="keep finished campaigns and continue interrupted ones from their last sync point")
     p.add_argument("--report-only", action="store_true", help="only rebuild figures and REPORT.md from DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     return p
@@ -792,6 +796,8 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
     for flag, value in (("--learn-episodes", args.learn_episodes), ("--eval-episodes", args.eval_episodes)):
         if value is not None and value < 1:
             _usage_error(prog, f"{flag} must be >= 1, got {value}")
+    if args.sync_every < 1:
+        _usage_error(prog, f"--sync-every must be >= 1, got {args.sync_every}")
     try:
         os.makedirs(args.out, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".probe-", dir=args.out)  # unique: several runs may share DIR

@@ -15,7 +15,7 @@ from hrljax.experiments.reproduce import campaigns, epochs_to_90, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # same experiments / seed / learning episodes as test_resume: the compiled runner is shared in one pytest run
-QUICK = ["--campaigns", "h-pgpe-small", "--experiments", "2", "--learn-episodes", "20", "--eval-episodes", "3",
+QUICK = ["--campaigns", "h-pgpe-small", "--experiments", "2", "--sync-every", "1", "--learn-episodes", "20", "--eval-episodes", "3",
          "--no-progress"]
 
 

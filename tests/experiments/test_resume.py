@@ -1,4 +1,4 @@
-"""run_protocol: checkpoint after every epoch, resume to the same arrays, divergence marking."""
+"""run_protocol: checkpoint at every sync point, resume to the same arrays, divergence marking."""
 import argparse
 import json
 import os
@@ -25,13 +25,14 @@ def setup():
 def run(setup, **kw):
     exp, runner = setup
     kw.setdefault("epochs", EPOCHS)
+    kw.setdefault("sync_every", 1)
     return run_protocol(exp, N, seed=0, progress=False, learn_episodes=LEARN, eval_episodes=EVAL, runner=runner,
                         campaign=CAMPAIGN.name, **kw)
 
 
 @pytest.fixture(scope="module")
 def full(setup):
-    return run(setup)
+    return run(setup, sync_every=5)  # one sync point: the resumed runs below sync more often, same numbers
 
 
 def stop_at(point):
@@ -67,14 +68,14 @@ def test_full_run_records_trajectories_and_high_level_fits(full):
     assert fits.shape == (N, EPOCHS, 4) and np.isfinite(fits).all()
 
 
-@pytest.mark.parametrize("stop", [0, 1, EPOCHS])
-def test_interrupted_run_resumes_to_identical_metrics(setup, full, tmp_path, stop):
+@pytest.mark.parametrize("stop,every", [(1, 1), (2, 2), (EPOCHS, 1)])
+def test_interrupted_run_resumes_to_identical_metrics(setup, full, tmp_path, stop, every):
     ck = str(tmp_path / "ck")
     with pytest.raises(Stopped):
-        run(setup, checkpoint=ck, on_epoch=stop_at(stop))
+        run(setup, checkpoint=ck, on_epoch=stop_at(stop), sync_every=every)
     assert os.path.basename(latest_checkpoint(ck)) == f"epoch-{stop:04d}"
     assert sorted(os.listdir(ck)) == [f"epoch-{stop:04d}.json", f"epoch-{stop:04d}.npz"]  # older ones removed
-    resumed = run(setup, checkpoint=ck, resume=True)
+    resumed = run(setup, checkpoint=ck, resume=True, sync_every=every)
     assert resumed.resumed_from == stop
     assert_same(full, resumed)
     if stop == 1:  # the files the CLI writes are byte-identical too
@@ -93,7 +94,7 @@ def test_resume_with_other_settings_or_campaign_fails_and_keeps_the_checkpoint(s
     exp, runner = setup
     with pytest.raises(CheckpointError, match=r"other settings \(eval_episodes: checkpoint 3, now 4\)"):
         run_protocol(exp, N, EPOCHS, 0, progress=False, learn_episodes=LEARN, eval_episodes=4, runner=runner,
-                     checkpoint=ck, resume=True, campaign=CAMPAIGN.name)
+                     checkpoint=ck, resume=True, campaign=CAMPAIGN.name, sync_every=1)
     with pytest.raises(CheckpointError, match="belongs to campaign 'h-pgpe-small', not 'h-pi-small'"):
         run_protocol(exp, N, EPOCHS, 0, progress=False, learn_episodes=LEARN, eval_episodes=EVAL, runner=runner,
                      checkpoint=ck, resume=True, campaign="h-pi-small")
