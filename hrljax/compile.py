@@ -39,7 +39,7 @@ class LaneState(NamedTuple):
     absorbing: jax.Array
     last: jax.Array
     key: jax.Array  # the experiment's PRNG key
-    keys: jax.Array  # [slots, 2]: this cycle's keys (env, reset, one per block), split off ``key``
+    keys: jax.Array  # [2]: this cycle's key, split off ``key``; slot ``j``'s key is ``fold_in(keys, j)``
     learning: jax.Array = False  # bool: this lane is in a learning run (read by ``stages(None)``)
 
 
@@ -173,10 +173,21 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         n = blocks[name].n_keys
         return keys[key_slot[name]:key_slot[name] + n] if n else no_key
 
+    def slot_key(cycle_key, slot):
+        return jax.random.fold_in(cycle_key, slot)
+
+    def cycle_keys(cycle_key, name):
+        """Block ``name``'s keys of this cycle, derived where used: a block (or a cycle) that draws
+        nothing costs no hashing, as XLA drops the unused ``fold_in``s."""
+        n = blocks[name].n_keys
+        if not n:
+            return no_key
+        return jnp.stack([slot_key(cycle_key, key_slot[name] + j) for j in range(n)])
+
     def next_keys(lane):
-        """Split this lane's key into the next cycle's keys, once per cycle."""
-        new = jax.random.split(lane.key, n_slots + 1)
-        return lane._replace(key=new[0], keys=new[1:])
+        """Split this lane's key into the next cycle's key, once per cycle."""
+        new = jax.random.split(lane.key)
+        return lane._replace(key=new[0], keys=new[1])
 
     def inputs_of(name, states):
         return [lookup(diagram, states, src).output for src in diagram.inputs.get(name, [])]
@@ -189,7 +200,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         z = jnp.zeros((), bool)
         env_state = env.reset(key, env_params)[1]
         lane = LaneState(states, env_state, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), z, z,
-                         jax.random.fold_in(key, len(order)), jnp.zeros((n_slots, 2), jnp.uint32), z)
+                         jax.random.fold_in(key, len(order)), jnp.zeros((2,), jnp.uint32), z)
         return next_keys(lane)
 
     def begin_run(lane):
@@ -197,7 +208,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
 
     def reset(lane):
         """Env reset, then every block's reset in order, with this cycle's reset key."""
-        k_env, k_blocks = jax.random.split(lane.keys[RESET_SLOT])
+        k_env, k_blocks = jax.random.split(slot_key(lane.keys, RESET_SLOT))
         obs, env_state = env.reset(k_env, env_params)
         reset_keys = jax.random.split(k_blocks, n_slots)
         states = dict(lane.blocks)
@@ -220,7 +231,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     def env_stage(lane, active):
         states = dict(lane.blocks)
         action = states[sink].output
-        obs, env_state, r, absorbing = env.step(lane.keys[ENV_SLOT], lane.env, action, env_params)
+        obs, env_state, r, absorbing = env.step(slot_key(lane.keys, ENV_SLOT), lane.env, action, env_params)
         t = lane.t + 1
         last = (t >= env.horizon) | absorbing
         states[STATE] = states[STATE]._replace(output=jnp.where(active, obs, states[STATE].output))
@@ -240,7 +251,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     def block_op(name, fn, learn):
         def op(lane, active):
             states = dict(lane.blocks)
-            ctx = _ctx(diagram, name, states, lane, active, block_keys(lane.keys, name),
+            ctx = _ctx(diagram, name, states, lane, active, cycle_keys(lane.keys, name),
                        lane.learning if learn is None else learn)
             try:
                 new = fn(states[name], inputs_of(name, states), ctx)

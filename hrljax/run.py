@@ -168,7 +168,9 @@ def reset_where(lanes: LaneState, which, start) -> LaneState:
         i = jnp.argmax(which)
         lane = jax.tree_util.tree_map(lambda x: x[i], small)
         fresh = strip_data(start(lane, i))
-        small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), small, fresh)
+        # a field the reset returns untouched (the same tracer) is not written back: one kernel
+        # less per field on CPU, and its slice above is dead code
+        small = jax.tree_util.tree_map(lambda x, old, y: x if y is old else x.at[i].set(y), small, lane, fresh)
         return small, which.at[i].set(False)
 
     def reset_due(lanes):

@@ -115,7 +115,8 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
         """A new episode in the lanes ``which``; a new segment (begin_run) where ``starting``."""
         def start_one(lane, i):
             fresh = compiled.begin_run(lane)
-            lane = jax.tree_util.tree_map(lambda a, b: jnp.where(lanes.starting[i], a, b), fresh, lane)
+            lane = jax.tree_util.tree_map(lambda a, b: b if a is b else jnp.where(lanes.starting[i], a, b),
+                                          fresh, lane)
             return compiled.reset(lane._replace(learning=lanes.segment[i] % 2 == 1))
 
         state = reset_where(lanes.state, which, start_one)
