@@ -169,16 +169,12 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         n_slots += blocks[name].n_keys
     no_key = jnp.zeros((0, 2), jnp.uint32)
 
-    def block_keys(keys, name):
-        n = blocks[name].n_keys
-        return keys[key_slot[name]:key_slot[name] + n] if n else no_key
-
     def slot_key(cycle_key, slot):
         return jax.random.fold_in(cycle_key, slot)
 
     def cycle_keys(cycle_key, name):
-        """Block ``name``'s keys of this cycle, derived where used: a block (or a cycle) that draws
-        nothing costs no hashing, as XLA drops the unused ``fold_in``s."""
+        """Block ``name``'s keys ``[n_keys, 2]`` derived from ``cycle_key`` where used: a block (or a
+        cycle) that draws nothing costs no hashing, as XLA drops the unused ``fold_in``s."""
         n = blocks[name].n_keys
         if not n:
             return no_key
@@ -208,9 +204,9 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
 
     def reset(lane):
         """Env reset, then every block's reset in order, with this cycle's reset key."""
-        k_env, k_blocks = jax.random.split(slot_key(lane.keys, RESET_SLOT))
-        obs, env_state = env.reset(k_env, env_params)
-        reset_keys = jax.random.split(k_blocks, n_slots)
+        k_reset = slot_key(lane.keys, RESET_SLOT)
+        obs, env_state = env.reset(slot_key(k_reset, 0), env_params)
+        k_blocks = slot_key(k_reset, 1)
         states = dict(lane.blocks)
         states[STATE] = states[STATE]._replace(output=obs)
         states[REWARD] = states[REWARD]._replace(output=jnp.zeros_like(states[REWARD].output))
@@ -219,7 +215,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         lane = lane._replace(env=env_state, t=jnp.zeros((), jnp.int32), reward=jnp.zeros((), jnp.float32),
                              absorbing=z, last=z)
         for name in order[len(PLACEHOLDER_KINDS):]:
-            ctx = _ctx(diagram, name, states, lane, jnp.ones((), bool), block_keys(reset_keys, name), False)
+            ctx = _ctx(diagram, name, states, lane, jnp.ones((), bool), cycle_keys(k_blocks, name), False)
             try:
                 states[name] = blocks[name].reset(states[name], inputs_of(name, states), ctx)
             except DiagramError:
