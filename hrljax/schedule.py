@@ -99,17 +99,24 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
         return jnp.where(segment % 2 == 1, plan.learn_episodes, plan.eval_episodes)
 
     def fit_log(name):
+        """Keep the recorded row of each lane fitted this cycle (small: ``[lanes, d]``); the big
+        per-epoch history is written outside the fit loop, so that loop never carries it."""
         def log(ls, at, fitted):
-            hist, count, segment = ls
-            epoch = (segment + 1) // 2 - 1
+            rows, hit = ls
             if jnp.ndim(at) == 0:  # one lane
-                row = fit_row(rec_fit[name], fitted)
-                return hist.at[at, epoch[at], count[at]].set(row, mode="drop"), count.at[at].add(1), segment
-            rows = jax.vmap(lambda b: fit_row(rec_fit[name], b))(fitted)
-            idx = jnp.where(at, count, record.max_fits)
-            hist = hist.at[jnp.arange(hist.shape[0]), epoch, idx].set(rows, mode="drop")
-            return hist, count + at, segment
+                return rows.at[at].set(fit_row(rec_fit[name], fitted)), hit.at[at].set(True)
+            new = jax.vmap(lambda b: fit_row(rec_fit[name], b))(fitted)
+            return jnp.where(at[:, None], new, rows), hit | at
         return log
+
+    def keep_fits(lanes: Lanes, logs: dict) -> Lanes:
+        hist, count = dict(lanes.fit_hist), dict(lanes.fit_count)
+        epoch = (lanes.segment + 1) // 2 - 1
+        for name, (rows, hit) in logs.items():
+            idx = jnp.where(hit, count[name], record.max_fits)  # out of range -> dropped
+            hist[name] = hist[name].at[jnp.arange(rows.shape[0]), epoch, idx].set(rows, mode="drop")
+            count[name] = count[name] + hit.astype(jnp.int32)
+        return lanes._replace(fit_hist=hist, fit_count=count)
 
     def start(lanes: Lanes, which) -> Lanes:
         """A new episode in the lanes ``which``; a new segment (begin_run) where ``starting``."""
@@ -154,13 +161,14 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
         def body(c):
             lanes, traj, n = c
             active = lanes.segment < stop
-            logs = {k: (lanes.fit_hist[k], lanes.fit_count[k], lanes.segment) for k in rec_fit}
+            logs = {k: (jnp.zeros(h.shape[:1] + h.shape[-1:], jnp.float32), jnp.zeros(h.shape[:1], bool))
+                    for k, h in lanes.fit_hist.items()}
             state, logs = cycle(stages, lanes.state, active, fit_log, logs)
+            lanes = keep_fits(lanes, logs)
             ret = lanes.ret + jnp.where(active, lanes.disc * state.reward, 0.0)
             disc = jnp.where(active, lanes.disc * gamma, lanes.disc)
             length = lanes.length + active.astype(jnp.int32)
-            lanes = lanes._replace(state=state, fit_hist={k: v[0] for k, v in logs.items()},
-                                   fit_count={k: v[1] for k, v in logs.items()})
+            lanes = lanes._replace(state=state)
             traj = record_obs(traj, lanes, lanes.segment, lanes.done, length, active)
             ended = active & state.last
             evaluating = lanes.segment % 2 == 0
