@@ -42,6 +42,7 @@ def test_epochs_to_90():
     (["--experiments", "0"], "--experiments must be >= 1"),
     (["--epochs", "-1"], "--epochs must be >= 0"),
     (["--learn-episodes", "0"], "--learn-episodes must be >= 1"),
+    (["--sync-every", "0"], "--sync-every must be >= 1"),
     (["--preset", "modern"], "unknown --preset 'modern'"),
     (["--experiments", "lots"], "invalid int value"),
 ])
