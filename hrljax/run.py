@@ -95,45 +95,66 @@ def _learner_of(block_state):
     return getattr(core, "learner", block_state)
 
 
-def fit_due(lanes: LaneState, name: str, phase, log=None, log_state=None):
-    """Fit block ``name`` in the lanes that are due; returns ``(lanes, log_state)``.
+def fit_due(lanes: LaneState, name: str, phase, row=None):
+    """Fit block ``name`` in the lanes that are due; returns ``(lanes, fitted)``.
 
     Under vmap, a per-lane ``cond`` computes the fit in every lane at every step, and even a
     batched fit hoisted behind ``jnp.any(due)`` pays for all lanes whenever one is due. Here the
     due lanes are visited in a ``while_loop``: each iteration slices one lane out, fits it and
     writes back its (small) non-data state, so the cost is the cost of the fits actually due.
     Fits on a few steps (``phase.batched``, e.g. one-step TD) run for all lanes at once instead,
-    the due ones keeping the result. ``log(log_state, lanes_mask_or_index, fitted)`` records
-    something after each fit (``fitted``: the block state of one lane, or of all lanes with a
-    mask when batched).
+    the due ones keeping the result.
+
+    ``row(learner_state) -> array`` asks for a record of each fit: ``fitted`` is then
+    ``(rows [lanes, d], hit [lanes])``, the flattened row of every lane fitted in this call. It
+    is a small buffer on purpose: a per-run history carried through the fit loop would be copied
+    on every fit (measured: 14 us per cycle); :func:`append_rows` writes it outside.
     """
     bs = lanes.blocks[name]
     due = jax.vmap(phase.due)(bs)
+    n = due.shape[0]
+    fitted = None
+    if row is not None:
+        one = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), bs)
+        d = jax.eval_shape(lambda b: fit_row(row, b), one).shape[0]
+        fitted = (jnp.zeros((n, d), jnp.float32), jnp.zeros((n,), bool))
     if phase.batched:
         def fit_all(carry):
-            bs, ls = carry
-            fitted = jax.vmap(phase.fit)(bs)
-            if log is not None:
-                ls = log(ls, due, fitted)
-            return jax.vmap(mask_inactive)(due, fitted, bs), ls
+            bs, out = carry
+            new = jax.vmap(phase.fit)(bs)
+            if out is not None:
+                out = (jnp.where(due[:, None], jax.vmap(lambda b: fit_row(row, b))(new), out[0]), due)
+            return jax.vmap(mask_inactive)(due, new, bs), out
 
-        bs, log_state = jax.lax.cond(jnp.any(due), fit_all, lambda c: c, (bs, log_state))
-        return lanes._replace(blocks={**lanes.blocks, name: bs}), log_state
+        bs, fitted = jax.lax.cond(jnp.any(due), fit_all, lambda c: c, (bs, fitted))
+        return lanes._replace(blocks={**lanes.blocks, name: bs}), fitted
 
     def fit_one(carry):
-        bs, due, ls = carry
+        bs, due, out = carry
         i = jnp.argmax(due)
-        fitted = phase.fit(jax.tree_util.tree_map(lambda x: x[i], bs))
-        small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), strip_data(bs), strip_data(fitted))
-        if log is not None:
-            ls = log(ls, i, fitted)
-        return restore_data(small, bs), due.at[i].set(False), ls
+        new = phase.fit(jax.tree_util.tree_map(lambda x: x[i], bs))
+        small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), strip_data(bs), strip_data(new))
+        if out is not None:
+            out = (out[0].at[i].set(fit_row(row, new)), out[1].at[i].set(True))
+        return restore_data(small, bs), due.at[i].set(False), out
 
     def fit_all_due(carry):
         return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, carry)
 
-    bs, _, log_state = jax.lax.cond(jnp.any(due), fit_all_due, lambda c: c, (bs, due, log_state))
-    return lanes._replace(blocks={**lanes.blocks, name: bs}), log_state
+    bs, _, fitted = jax.lax.cond(jnp.any(due), fit_all_due, lambda c: c, (bs, due, fitted))
+    return lanes._replace(blocks={**lanes.blocks, name: bs}), fitted
+
+
+def append_rows(history, count, fitted, index=()):
+    """Append each fitted lane's row to its history: ``history[lane, *index, count[lane]] = row``.
+
+    ``history`` ``[lanes, ..., max_fits, d]``; rows beyond ``max_fits`` are dropped. Returns
+    ``(history, count)``.
+    """
+    rows, hit = fitted
+    at = jnp.where(hit, count, history.shape[-2])  # out of range -> dropped
+    history = history.at[(jnp.arange(rows.shape[0]),) + tuple(index) + (at,)].set(rows, mode="drop")
+    return history, count + hit.astype(count.dtype)
 
 
 def sparse_due(lanes: LaneState, st, active) -> LaneState:
@@ -180,20 +201,24 @@ def reset_where(lanes: LaneState, which, start) -> LaneState:
     return jax.lax.cond(jnp.any(which), reset_due, lambda l: l, lanes)
 
 
-def cycle(stages, lanes: LaneState, active, fit_log=None, fit_logs: dict = None):
-    """One diagram cycle of every lane: lane stages vmapped, fit and sparse stages where due."""
-    fit_logs = dict(fit_logs or {})
+def cycle(stages, lanes: LaneState, active, rows: dict = None):
+    """One diagram cycle of every lane: lane stages vmapped, fit and sparse stages where due.
+
+    ``rows``: ``{block: row_fn}`` to record after each fit (see :func:`fit_due`); returns
+    ``(lanes, {block: (rows, hit)})``.
+    """
+    rows = rows or {}
+    fitted = {}
     for st in stages:
         if st.kind == "lane":
             lanes = jax.vmap(st.fn)(lanes, active)
         elif st.kind == "sparse":
             lanes = sparse_due(lanes, st, active)
         else:
-            log = None if fit_log is None or st.block not in fit_logs else fit_log(st.block)
-            lanes, ls = fit_due(lanes, st.block, st.phase, log, fit_logs.get(st.block))
-            if st.block in fit_logs:
-                fit_logs[st.block] = ls
-    return lanes, fit_logs
+            lanes, out = fit_due(lanes, st.block, st.phase, rows.get(st.block))
+            if out is not None:
+                fitted[st.block] = out
+    return lanes, fitted
 
 
 def fit_row(fn, block_state) -> jax.Array:
@@ -209,17 +234,6 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
     exps = jnp.asarray(record.trajectory_experiments, jnp.int32)
     n_rec, n_keep, every, n_points = (len(record.trajectory_experiments), record.trajectory_episodes,
                                       record.trajectory_every, record.trajectory_points)
-
-    def fit_log(name):
-        def log(hist, at, fitted):
-            values, count = hist
-            if jnp.ndim(at) == 0:  # one lane
-                row = fit_row(rec_fit[name], fitted)
-                return values.at[at, count[at]].set(row, mode="drop"), count.at[at].add(1)
-            rows = jax.vmap(lambda b: fit_row(rec_fit[name], b))(fitted)
-            idx = jnp.where(at, count, record.max_fits)
-            return values.at[jnp.arange(values.shape[0]), idx].set(rows, mode="drop"), count + at
-        return log
 
     def start_episode(lane, i):
         return compiled.reset(lane)
@@ -245,7 +259,7 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
         traj = record_obs(traj, lanes, zi, zi, jnp.ones((n,), bool), n_episodes)
         fits = {}
         for name, fn in rec_fit.items():
-            d = jax.eval_shape(lambda b: jnp.ravel(fn(_learner_of(b))), jax.tree_util.tree_map(lambda x: x[0],
+            d = jax.eval_shape(lambda b: fit_row(fn, b), jax.tree_util.tree_map(lambda x: x[0],
                                lanes.blocks[name])).shape[0]
             fits[name] = (jnp.full((n, record.max_fits, d), jnp.nan, jnp.float32), zi)
         loop = _Loop(lanes, zi, zf, zf, zf, zf + 1.0, zi, zi, traj, fits)
@@ -255,7 +269,8 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
 
         def body(c):
             active = c.done < n_episodes
-            lanes, fits = cycle(stages, c.lanes, active, fit_log, c.fits)
+            lanes, fitted = cycle(stages, c.lanes, active, rec_fit)
+            fits = {k: append_rows(*c.fits[k], fitted[k]) for k in c.fits}
             ret = c.ret + jnp.where(active, c.disc * lanes.reward, 0.0)
             disc = jnp.where(active, c.disc * gamma, c.disc)
             length = c.length + active.astype(jnp.int32)

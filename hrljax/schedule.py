@@ -30,10 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hrljax.blocks.base import restore_data, strip_data
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
-from hrljax.run import Recording, cycle, fit_row, reset_where
+from hrljax.run import Recording, append_rows, cycle, fit_row, reset_where
 
 SHRINK_SIZES = (16, 2)
 GRACE_CYCLES = 100_000
@@ -72,10 +71,6 @@ class Plan(NamedTuple):
     eval_episodes: int
     trajectory_points: tuple = ()  # evaluation points whose last episodes are recorded
 
-    @property
-    def n_segments(self) -> int:
-        return 2 * self.epochs + 1
-
 
 def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Recording()):
     """``advance(carry, stop, min_active, max_cycles) -> carry`` (not jitted).
@@ -98,24 +93,12 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
     def episodes_of(segment):
         return jnp.where(segment % 2 == 1, plan.learn_episodes, plan.eval_episodes)
 
-    def fit_log(name):
-        """Keep the recorded row of each lane fitted this cycle (small: ``[lanes, d]``); the big
-        per-epoch history is written outside the fit loop, so that loop never carries it."""
-        def log(ls, at, fitted):
-            rows, hit = ls
-            if jnp.ndim(at) == 0:  # one lane
-                return rows.at[at].set(fit_row(rec_fit[name], fitted)), hit.at[at].set(True)
-            new = jax.vmap(lambda b: fit_row(rec_fit[name], b))(fitted)
-            return jnp.where(at[:, None], new, rows), hit | at
-        return log
-
-    def keep_fits(lanes: Lanes, logs: dict) -> Lanes:
+    def keep_fits(lanes: Lanes, fitted: dict) -> Lanes:
+        """Append this cycle's fitted rows to each lane's history of its current epoch."""
         hist, count = dict(lanes.fit_hist), dict(lanes.fit_count)
         epoch = (lanes.segment + 1) // 2 - 1
-        for name, (rows, hit) in logs.items():
-            idx = jnp.where(hit, count[name], record.max_fits)  # out of range -> dropped
-            hist[name] = hist[name].at[jnp.arange(rows.shape[0]), epoch, idx].set(rows, mode="drop")
-            count[name] = count[name] + hit.astype(jnp.int32)
+        for name, out in fitted.items():
+            hist[name], count[name] = append_rows(hist[name], count[name], out, (epoch,))
         return lanes._replace(fit_hist=hist, fit_count=count)
 
     def start(lanes: Lanes, which) -> Lanes:
@@ -161,10 +144,8 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
         def body(c):
             lanes, traj, n = c
             active = lanes.segment < stop
-            logs = {k: (jnp.zeros(h.shape[:1] + h.shape[-1:], jnp.float32), jnp.zeros(h.shape[:1], bool))
-                    for k, h in lanes.fit_hist.items()}
-            state, logs = cycle(stages, lanes.state, active, fit_log, logs)
-            lanes = keep_fits(lanes, logs)
+            state, fitted = cycle(stages, lanes.state, active, rec_fit)
+            lanes = keep_fits(lanes, fitted)
             ret = lanes.ret + jnp.where(active, lanes.disc * state.reward, 0.0)
             disc = jnp.where(active, lanes.disc * gamma, lanes.disc)
             length = lanes.length + active.astype(jnp.int32)

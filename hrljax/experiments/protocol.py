@@ -317,17 +317,6 @@ def _load_with_fits(prefix: str, template: dict, campaign: str, settings: dict) 
     return load_checkpoint(prefix, template, campaign, settings).tree
 
 
-def _keep_fits(fits: dict, ml, point: int, n: int, epochs: int) -> None:
-    fp = getattr(ml, "fit_params", None)
-    if not fp:
-        return
-    for name, arr in fp.items():
-        arr = np.asarray(arr, np.float32)  # [experiments, max_fits, d]
-        if name not in fits:
-            fits[name] = np.full((n, epochs, arr.shape[1], arr.shape[2]), np.nan, np.float32)
-        fits[name][:, point - 1] = arr
-
-
 def compact_fits(f: np.ndarray) -> np.ndarray:
     """``[experiments, runs, max_fits, d]`` NaN-padded per run -> ``[experiments, fits, d]`` in fit order."""
     n, runs, m, d = f.shape
