@@ -131,7 +131,7 @@ def gpomdp_gradient(scores: Array, r: Array, last: Array, n_steps: Array, gamma:
 
 
 #: Rows of the step buffer processed at once by :func:`gpomdp_gradient_chunked`.
-DEFAULT_CHUNK = 4096
+DEFAULT_CHUNK = 1024
 
 
 def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, gamma: float,
@@ -140,12 +140,15 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
     """:func:`gpomdp_gradient` computed ``chunk`` rows at a time over the valid rows only.
 
     Same estimator and conventions (baseline over all valid rows, gradient over complete
-    episodes, N = complete episodes), but the per-row scores ``score_fn(s, a) -> [P]`` are
-    computed inside two ``while_loop`` passes over ``ceil(n_steps / chunk)`` chunks — pass 1
-    accumulates the baseline sums (and, with ``aliasing``, each episode's full score), pass 2
-    the gradient — so a fit over a ``n_episodes_per_fit * horizon`` buffer never holds
-    ``[capacity, P]`` values and costs what its valid rows cost. The score prefix psi runs
-    across chunk boundaries in the loop carry.
+    episodes, N = complete episodes), but everything per row -- the scores ``score_fn(s, a) ->
+    [P]``, the episode bookkeeping (step index t, episode index, episode starts) and the
+    discounted rewards -- is computed inside two ``fori_loop`` passes over ``ceil(n_steps /
+    chunk)`` chunks, continuing from the previous chunk's last row (the score prefix psi, t and
+    the episode count ride in the loop carry): pass 1 scatter-adds the baseline sums into the
+    ``[T, P]`` tables (and, with ``aliasing``, each episode's full score) and counts the complete
+    episodes, pass 2 accumulates the gradient. A fit over a ``n_episodes_per_fit * horizon``
+    buffer (200 000 rows for the thesis's flat GPOMDP) thus costs what its valid rows cost, never
+    ``O(capacity)``.
 
     Args:
       score_fn: ``score_fn(s, a) -> [P]`` flat score of one row.
@@ -166,61 +169,76 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
     T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
     E = max(1, int(n_episodes))
     B = max(1, min(int(chunk), capacity))
-    valid, ep, t, start, complete, n_complete = episode_indices(steps.last, n_steps)
-    disc = jnp.power(jnp.float32(gamma), t.astype(jnp.float32))
-    rho_all = jnp.where(valid, disc * jnp.where(valid, jnp.asarray(steps.r, jnp.float32), 0.0), 0.0)
-    is_end = jnp.asarray(steps.last, bool) & valid
-    n_chunks = (jnp.asarray(n_steps, jnp.int32) + B - 1) // B
-
-    def chunk_rows(k, psi_run):
-        """psi of the chunk's rows (0 outside ``take``) and the slices the passes need."""
-        first = k * B
-        lo = jnp.minimum(first, capacity - B)  # the last chunk may overlap the previous one
-        rows = lo + jnp.arange(B, dtype=jnp.int32)
-        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, lo, B)
-        take = (rows >= first) & sl(valid)
-        sc = jax.vmap(score_fn)(sl(steps.s), sl(steps.a))
-        sc = jnp.where(take[:, None], sc, 0.0)
-        st = sl(start) & take  # rows already processed never (re)start an episode
-        psi = _segmented_cumsum(sc, st)
-        cont = ~jnp.cumsum(st.astype(jnp.int32)).astype(bool)  # still in the carried episode
-        psi = psi + jnp.where(cont[:, None], psi_run[None, :], 0.0)
-        psi = jnp.where(take[:, None], psi, 0.0)
-        return psi, take, sl
-
+    n_steps = jnp.asarray(n_steps, jnp.int32)
+    n_chunks = (n_steps + B - 1) // B
+    j = jnp.arange(B, dtype=jnp.int32)
     zP = jnp.zeros((P,), jnp.float32)
 
+    class Run(NamedTuple):  # what a chunk continues from the previous one (its last row)
+        psi: Array  # [P] score prefix of the running episode
+        last: Array  # bool: the previous row ended an episode (True before the first row)
+        t: Array  # int32: step-in-episode index of the next row
+        ep: Array  # int32: episode ends so far
+
+    run0 = Run(zP, jnp.ones((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def chunk_rows(k, run):
+        """The chunk's rows: psi (0 outside ``take``), episode bookkeeping, and the next ``Run``.
+
+        Only the ``B`` rows of the chunk are touched, so a fit costs what its valid rows cost.
+        """
+        first = k * B
+        lo = jnp.minimum(first, capacity - B)  # the last chunk may overlap the previous one
+        j0 = first - lo  # the chunk's first new row; rows before it were processed already
+        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, lo, B)
+        take = (j >= j0) & (lo + j < n_steps)
+        last = jnp.asarray(sl(steps.last), bool) & take
+        start = take & jnp.where(j == j0, run.last, jnp.concatenate([jnp.zeros((1,), bool), last[:-1]]))
+        start_at = jax.lax.cummax(jnp.where(start, j, -1))
+        t = jnp.where(start_at >= 0, j - start_at, run.t + j - j0)
+        ends = last.astype(jnp.int32)
+        ep = run.ep + jnp.cumsum(ends) - ends  # episode ends strictly before the row
+        sc = jax.vmap(score_fn)(sl(steps.s), sl(steps.a))
+        sc = jnp.where(take[:, None], sc, 0.0)
+        psi = _segmented_cumsum(sc, start)
+        cont = start_at < 0  # still in the episode carried from the previous chunk
+        psi = psi + jnp.where(cont[:, None], run.psi[None, :], 0.0)
+        psi = jnp.where(take[:, None], psi, 0.0)
+        rho = jnp.where(take, jnp.power(jnp.float32(gamma), t.astype(jnp.float32))
+                        * jnp.asarray(sl(steps.r), jnp.float32), 0.0)
+        nxt = Run(psi[-1], last[-1], t[-1] + 1, ep[-1] + ends[-1])
+        return psi, take, last, t, ep, rho, nxt
+
     def pass1(k, carry):
-        psi_run, num, den, psi_end = carry
-        psi, take, sl = chunk_rows(k, psi_run)
-        tt = jnp.where(take & (sl(t) < T), sl(t), T)
+        run, num, den, psi_end, n_complete = carry
+        psi, take, last, t, ep, rho, run = chunk_rows(k, run)
+        tt = jnp.where(take & (t < T), t, T)
         psi2 = jnp.square(psi)
-        num = num + jax.ops.segment_sum(sl(rho_all)[:, None] * psi2, tt, num_segments=T + 1)[:T]
-        den = den + jax.ops.segment_sum(psi2, tt, num_segments=T + 1)[:T]
+        # scatter-adds into the carried tables (in place; index T or E = dropped): O(B P) a chunk
+        num = num.at[tt].add(rho[:, None] * psi2, mode="drop")
+        den = den.at[tt].add(psi2, mode="drop")
         if aliasing:
-            ee = jnp.where(take & sl(is_end) & (sl(ep) < E), sl(ep), E)
-            psi_end = psi_end + jax.ops.segment_sum(psi, ee, num_segments=E + 1)[:E]
-        return psi[-1], num, den, psi_end
+            ee = jnp.where(last & (ep < E), ep, E)
+            psi_end = psi_end.at[ee].add(psi, mode="drop")
+        return run, num, den, psi_end, n_complete + jnp.sum(last.astype(jnp.int32))
 
     zT = jnp.zeros((T, P), jnp.float32)
     psi_end0 = jnp.zeros((E, P), jnp.float32) if aliasing else ()
-    _, num, den, psi_end = jax.lax.fori_loop(0, n_chunks, pass1, (zP, zT, zT, psi_end0))
+    _, num, den, psi_end, n_complete = jax.lax.fori_loop(
+        0, n_chunks, pass1, (run0, zT, zT, psi_end0, jnp.zeros((), jnp.int32)))
     b = num / den
     b = jnp.where(jnp.isfinite(b), b, 0.0)  # [T, P] indexed by t
 
     def pass2(k, carry):
-        psi_run, g = carry
-        psi, take, sl = chunk_rows(k, psi_run)
-        used = jnp.where(take & sl(complete), True, False)
-        if aliasing:
-            psi_used = psi_end[jnp.clip(sl(ep), 0, E - 1)]
-        else:
-            psi_used = psi
-        bt = b[jnp.clip(sl(t), 0, T - 1)]
-        terms = jnp.where(used[:, None], (sl(rho_all)[:, None] - bt) * psi_used, 0.0)
-        return psi[-1], g + jnp.sum(terms, axis=0)
+        run, g = carry
+        psi, take, _, t, ep, rho, run = chunk_rows(k, run)
+        used = take & (ep < n_complete)  # rows of complete episodes
+        psi_used = psi_end[jnp.clip(ep, 0, E - 1)] if aliasing else psi
+        bt = b[jnp.clip(t, 0, T - 1)]
+        terms = jnp.where(used[:, None], (rho[:, None] - bt) * psi_used, 0.0)
+        return run, g + jnp.sum(terms, axis=0)
 
-    _, g = jax.lax.fori_loop(0, n_chunks, pass2, (zP, zP))
+    _, g = jax.lax.fori_loop(0, n_chunks, pass2, (run0, zP))
     return g / jnp.maximum(n_complete, 1).astype(jnp.float32)
 
 

@@ -114,7 +114,9 @@ def test_gpomdp_chunked_equals_full():
     from jax.flatten_util import ravel_pytree
     flat, unravel = ravel_pytree(policy.init())
     score = lambda s, a: jax.grad(lambda p: policy.log_prob(unravel(p), s, a))(flat)
-    configs = [(3, 3)]  # chunks of 3 rows over 10 (the last overlaps); baseline table bounded by T = 3
+    # (chunk rows, baseline bound T): chunks of 3 over 10 rows (the last overlaps), single rows
+    # (every episode crosses chunk boundaries), and one chunk larger than the buffer
+    configs = [(3, 3), (1, None), (4, 3), (16, None)]
 
     @jax.jit
     def both(data):
