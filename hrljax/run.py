@@ -130,19 +130,23 @@ def fit_due(lanes: LaneState, name: str, phase, row=None):
         return lanes._replace(blocks={**lanes.blocks, name: bs}), fitted
 
     def fit_one(carry):
-        bs, due, out = carry
+        small, due, out = carry
         i = jnp.argmax(due)
-        new = phase.fit(jax.tree_util.tree_map(lambda x: x[i], bs))
-        small = jax.tree_util.tree_map(lambda x, y: x.at[i].set(y), strip_data(bs), strip_data(new))
+        lane = jax.tree_util.tree_map(lambda x: x[i], bs)
+        new = phase.fit(lane)
+        # only the leaves the fit changed are written back; the data buffers (read-only here)
+        # stay out of the loop and cond carries, which would otherwise copy them
+        small = jax.tree_util.tree_map(lambda x, old, y: x if y is old else x.at[i].set(y),
+                                       small, strip_data(lane), strip_data(new))
         if out is not None:
             out = (out[0].at[i].set(fit_row(row, new)), out[1].at[i].set(True))
-        return restore_data(small, bs), due.at[i].set(False), out
+        return small, due.at[i].set(False), out
 
     def fit_all_due(carry):
         return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, carry)
 
-    bs, _, fitted = jax.lax.cond(jnp.any(due), fit_all_due, lambda c: c, (bs, due, fitted))
-    return lanes._replace(blocks={**lanes.blocks, name: bs}), fitted
+    small, _, fitted = jax.lax.cond(jnp.any(due), fit_all_due, lambda c: c, (strip_data(bs), due, fitted))
+    return lanes._replace(blocks={**lanes.blocks, name: restore_data(small, bs)}), fitted
 
 
 def append_rows(history, count, fitted, index=()):
@@ -157,48 +161,80 @@ def append_rows(history, count, fitted, index=()):
     return history, count + hit.astype(count.dtype)
 
 
+DENSE_MAX_ELEMENTS = 64  # a rare phase writing at most this many values per lane runs densely
+
+
+def _written_elements(fn, lane) -> int:
+    """Values per lane that ``fn(lane) -> lane`` writes: the size of the leaves it returns
+    changed (found at trace time; ``lane`` may be abstract)."""
+    sizes = []
+
+    def probe(lane):
+        new = fn(lane)
+        sizes.append(sum(math.prod(x.shape) for x, old in zip(jax.tree_util.tree_leaves(new),
+                                                              jax.tree_util.tree_leaves(lane)) if x is not old))
+        return 0
+
+    jax.eval_shape(probe, lane)
+    return sizes[0]
+
+
+def _where(lanes: LaneState, which, fn, part=lambda lane: lane):
+    """``part`` of the lanes after ``fn(lane, i) -> lane`` in the lanes ``which``, unchanged elsewhere.
+
+    Runs only in the cycles where some lane needs it (a ``cond``), one of two ways:
+
+    * *dense*, when ``fn`` writes at most :data:`DENSE_MAX_ELEMENTS` values per lane: ``fn`` for
+      every lane at once, kept where ``which``. The ``cond`` also makes XLA compute the result
+      once: fused into every consumer instead, a random draw would be recomputed in each.
+    * *lane by lane* otherwise (e.g. drawing a 150-dimensional theta): a ``while_loop`` visits
+      the lanes ``which``, slicing one lane out and writing back only the leaves ``fn`` changed,
+      so the cost is that of the few lanes that need it.
+    """
+    small = strip_data(lanes)
+    zero = _zero_data(lanes)
+    one = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), small)
+    dense = _written_elements(lambda l: strip_data(fn(restore_data(l, zero), jnp.int32(0))), one) \
+        <= DENSE_MAX_ELEMENTS
+
+    def every_lane(small):
+        def lane_fn(lane, w, i):
+            new = strip_data(fn(restore_data(lane, zero), i))
+            return jax.tree_util.tree_map(lambda n, o: o if n is o else jnp.where(w, n, o), new, lane)
+
+        return part(jax.vmap(lane_fn)(small, which, jnp.arange(which.shape[0], dtype=jnp.int32)))
+
+    def lane_by_lane(small):
+        def visit(carry):
+            small, left = carry
+            i = jnp.argmax(left)
+            lane = jax.tree_util.tree_map(lambda x: x[i], small)
+            new = strip_data(fn(restore_data(lane, zero), i))
+            # a leaf returned untouched (the same tracer) is not written back: one kernel less
+            # per leaf on CPU, and its slice above is dead code
+            small = jax.tree_util.tree_map(lambda x, old, y: x if y is old else x.at[i].set(y), small, lane, new)
+            return small, left.at[i].set(False)
+
+        return part(jax.lax.while_loop(lambda c: jnp.any(c[1]), visit, (small, which))[0])
+
+    return jax.lax.cond(jnp.any(which), every_lane if dense else lane_by_lane, part, small)
+
+
 def sparse_due(lanes: LaneState, st, active) -> LaneState:
-    """Run a rarely needed block phase (stage ``st``) only in the lanes that need it, one at a time."""
+    """Run a rarely needed block phase (stage ``st``) only in the lanes that need it (:func:`_where`)."""
     which = active & jax.vmap(st.phase.which)(lanes.blocks[st.block])
-
-    def one(carry):
-        small, which = carry
-        i = jnp.argmax(which)
-        lane = restore_data(jax.tree_util.tree_map(lambda x: x[i], small), _zero_data(lanes))
-        new = strip_data(st.fn(lane, jnp.ones((), bool)).blocks[st.block])
-        blocks = {**small.blocks, st.block: jax.tree_util.tree_map(lambda x, y: x.at[i].set(y),
-                                                                   small.blocks[st.block], new)}
-        return small._replace(blocks=blocks), which.at[i].set(False)
-
-    def run_due(lanes):
-        small = jax.lax.while_loop(lambda c: jnp.any(c[1]), one, (strip_data(lanes), which))[0]
-        return restore_data(small, lanes)
-
-    return jax.lax.cond(jnp.any(which), run_due, lambda l: l, lanes)
+    new = _where(lanes, which, lambda lane, i: st.fn(lane, jnp.ones((), bool)),
+                 part=lambda lane: lane.blocks[st.block])
+    return lanes._replace(blocks={**lanes.blocks, st.block: restore_data(new, lanes.blocks[st.block])})
 
 
 def reset_where(lanes: LaneState, which, start) -> LaneState:
-    """``start(lane, i)`` (a new episode) in the lanes ``which``, one lane at a time.
+    """``start(lane, i)`` (a new episode) in the lanes ``which`` (:func:`_where`).
 
-    Episodes end in a few lanes per cycle; computing every lane's reset at every cycle (as a
-    vmapped reset + select would) costs more than visiting those few lanes.
+    Episodes end in a few lanes per cycle: a reset is computed only in the cycles where one ends,
+    and lane by lane when it writes much (e.g. a 150-dimensional theta).
     """
-
-    def reset_one(carry):
-        small, which = carry
-        i = jnp.argmax(which)
-        lane = jax.tree_util.tree_map(lambda x: x[i], small)
-        fresh = strip_data(start(lane, i))
-        # a field the reset returns untouched (the same tracer) is not written back: one kernel
-        # less per field on CPU, and its slice above is dead code
-        small = jax.tree_util.tree_map(lambda x, old, y: x if y is old else x.at[i].set(y), small, lane, fresh)
-        return small, which.at[i].set(False)
-
-    def reset_due(lanes):
-        small = jax.lax.while_loop(lambda c: jnp.any(c[1]), reset_one, (strip_data(lanes), which))[0]
-        return restore_data(small, lanes)
-
-    return jax.lax.cond(jnp.any(which), reset_due, lambda l: l, lanes)
+    return restore_data(_where(lanes, which, start), lanes)
 
 
 def cycle(stages, lanes: LaneState, active, rows: dict = None):

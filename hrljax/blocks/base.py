@@ -102,8 +102,10 @@ class FitPhase(NamedTuple):
 
 class SparsePhase(NamedTuple):
     """A lane function that is rarely needed: ``fn(state, inputs, ctx) -> state`` runs only in
-    the experiments where ``which(state)`` holds (the runner visits them one at a time), and the
-    state is unchanged elsewhere. ``fn`` must leave every ``data`` field unchanged."""
+    the cycles where ``which(state)`` holds in some experiment, and its result is kept only in
+    those experiments (computed for all of them at once when it writes little, else visiting
+    them one at a time: :func:`hrljax.run.sparse_due`). ``fn`` must leave every ``data`` field
+    unchanged."""
 
     which: Callable[[PyTree], Array]
     fn: Callable[[PyTree, Inputs, Context], PyTree]
@@ -171,8 +173,12 @@ def block_phases(block: Block) -> tuple:
 
 
 def select_tree(pred: Array, new: PyTree, old: PyTree) -> PyTree:
-    """``new`` where ``pred`` holds, else ``old``, leaf by leaf (``pred`` is a bool scalar)."""
-    return jax.tree_util.tree_map(lambda n, o: jnp.where(pred, n, o), new, old)
+    """``new`` where ``pred`` holds, else ``old``, leaf by leaf (``pred`` is a bool scalar).
+
+    A leaf of ``new`` that *is* the leaf of ``old`` (returned untouched) is passed through, so
+    callers can still tell which leaves a function wrote (see :func:`hrljax.run.reset_where`).
+    """
+    return jax.tree_util.tree_map(lambda n, o: o if n is o else jnp.where(pred, n, o), new, old)
 
 
 def _is_record(x) -> bool:

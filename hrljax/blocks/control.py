@@ -227,7 +227,7 @@ def control_block(
         fit=fit,
         act=act,
         phases=(step, FitPhase(due_fn, fit, by_steps and n_steps_per_fit <= BATCHED_FIT_MAX_STEPS),
-                SparsePhase(lambda st: st.core.restart, restart), act),
+                SparsePhase(lambda st: st.core.restart, restart), SparsePhase(lambda st: st.core.recorded, act)),
         n_keys=2,  # one for the action, one for the episode start
         params=(f"{learner.name}, H={horizon}, "
                 + (f"fit/{n_steps_per_fit} steps" if by_steps else f"fit/{n_episodes_per_fit} eps")),

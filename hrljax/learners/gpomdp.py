@@ -131,12 +131,20 @@ def gpomdp_gradient(scores: Array, r: Array, last: Array, n_steps: Array, gamma:
 
 
 #: Rows of the step buffer processed at once by :func:`gpomdp_gradient_chunked`.
-DEFAULT_CHUNK = 1024
+def default_chunk(capacity: int) -> int:
+    """Rows per chunk of a fit over a ``capacity``-row buffer: 1/16 of it, within [256, 4096].
+
+    A fit costs its valid rows rounded up to a chunk, so small chunks waste little when a big
+    buffer is mostly empty (a high-level block's 2000 rows hold ~100); large ones vectorise
+    better (the flat GPOMDP's 200 000 rows).
+    """
+    return int(min(4096, max(256, capacity // 16)))
+
 
 
 def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, gamma: float,
                             aliasing: bool = False, max_episode_steps: Optional[int] = None,
-                            chunk: int = DEFAULT_CHUNK) -> Array:
+                            chunk: Optional[int] = None) -> Array:
     """:func:`gpomdp_gradient` computed ``chunk`` rows at a time over the valid rows only.
 
     Same estimator and conventions (baseline over all valid rows, gradient over complete
@@ -158,7 +166,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
       gamma, aliasing: as :func:`gpomdp_gradient`.
       max_episode_steps: static bound T on an own episode's length (the block's horizon); the
         baseline is a ``[T, P]`` table. Default: the buffer capacity (always safe).
-      chunk: rows per iteration.
+      chunk: rows per iteration (default :func:`default_chunk` of the capacity).
     """
     capacity = steps.r.shape[0]
     p_spec = jax.eval_shape(score_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
@@ -168,7 +176,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         return jnp.zeros((P,), jnp.float32)
     T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
     E = max(1, int(n_episodes))
-    B = max(1, min(int(chunk), capacity))
+    B = max(1, min(int(default_chunk(capacity) if chunk is None else chunk), capacity))
     n_steps = jnp.asarray(n_steps, jnp.int32)
     n_chunks = (n_steps + B - 1) // B
     j = jnp.arange(B, dtype=jnp.int32)
@@ -244,7 +252,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
 
 def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
            aliasing: bool = False, max_episode_steps: Optional[int] = None,
-           chunk: int = DEFAULT_CHUNK) -> Learner:
+           chunk: Optional[int] = None) -> Learner:
     """GPOMDP learner (spec §10.1), step-based (``needs_steps=True``).
 
     State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples ``policy``. ``fit``
@@ -261,7 +269,7 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
       max_episode_steps: bound on an own episode's length (the control block's horizon), the
         size of the baseline table; default the step-buffer capacity (always safe).
       chunk: step-buffer rows whose scores are computed at once (the fit visits only the
-        valid rows, see :func:`gpomdp_gradient_chunked`).
+        valid rows, see :func:`gpomdp_gradient_chunked`; default :func:`default_chunk`).
     """
     gamma = float(gamma)
 
