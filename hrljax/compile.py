@@ -172,13 +172,15 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     def slot_key(cycle_key, slot):
         return jax.random.fold_in(cycle_key, slot)
 
-    def cycle_keys(cycle_key, name):
+    def cycle_keys(cycle_key, name, first_slot=0):
         """Block ``name``'s keys ``[n_keys, 2]`` derived from ``cycle_key`` where used: a block (or a
-        cycle) that draws nothing costs no hashing, as XLA drops the unused ``fold_in``s."""
+        cycle) that draws nothing costs no hashing, as XLA drops the unused ``fold_in``s. Reset
+        keys use the slots after the cycle's (``first_slot = n_slots``): one ``fold_in`` from the
+        cycle key each, never a chain, which XLA would recompute in every consumer."""
         n = blocks[name].n_keys
         if not n:
             return no_key
-        return jnp.stack([slot_key(cycle_key, key_slot[name] + j) for j in range(n)])
+        return jnp.stack([slot_key(cycle_key, first_slot + key_slot[name] + j) for j in range(n)])
 
     def next_keys(lane):
         """Split this lane's key into the next cycle's key, once per cycle."""
@@ -203,10 +205,8 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         return lane._replace(blocks={n: blocks[n].begin_run(s) for n, s in lane.blocks.items()})
 
     def reset(lane):
-        """Env reset, then every block's reset in order, with this cycle's reset key."""
-        k_reset = slot_key(lane.keys, RESET_SLOT)
-        obs, env_state = env.reset(slot_key(k_reset, 0), env_params)
-        k_blocks = slot_key(k_reset, 1)
+        """Env reset, then every block's reset in order, with this cycle's reset keys."""
+        obs, env_state = env.reset(slot_key(lane.keys, RESET_SLOT), env_params)
         states = dict(lane.blocks)
         states[STATE] = states[STATE]._replace(output=obs)
         states[REWARD] = states[REWARD]._replace(output=jnp.zeros_like(states[REWARD].output))
@@ -215,7 +215,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         lane = lane._replace(env=env_state, t=jnp.zeros((), jnp.int32), reward=jnp.zeros((), jnp.float32),
                              absorbing=z, last=z)
         for name in order[len(PLACEHOLDER_KINDS):]:
-            ctx = _ctx(diagram, name, states, lane, jnp.ones((), bool), cycle_keys(k_blocks, name), False)
+            ctx = _ctx(diagram, name, states, lane, jnp.ones((), bool), cycle_keys(lane.keys, name, n_slots), False)
             try:
                 states[name] = blocks[name].reset(states[name], inputs_of(name, states), ctx)
             except DiagramError:

@@ -50,7 +50,10 @@ def test_builds_and_compiles(alg):
 @pytest.mark.parametrize("alg", ["gpomdp", "reps"])
 def test_short_learn_and_evaluate(alg):
     e = flat(alg, n_episodes_per_fit=2, eval_episodes=1, learn_episodes=2)
-    r = Runner(compile_diagram(e.diagram, e.env), 2, seed=0)
+    # seed 1: in both lanes the two episodes differ (L 15 and 4.5 on average); a lane whose two
+    # episodes are identical (e.g. both leave the map on step 1) has a zero GPOMDP gradient,
+    # and then the adaptive step is 0
+    r = Runner(compile_diagram(e.diagram, e.env), 2, seed=1)
     s0 = r.init()
     s, m = r.learn(s0, e.learn_episodes)
     assert np.all(np.asarray(m.episodes) == 2) and np.all(np.asarray(m.lane_steps) > 0)
