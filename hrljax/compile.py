@@ -104,14 +104,44 @@ def _ctx(diagram: Diagram, name: str, states: dict, lane: LaneState, active, key
                    active=active, key=key, learn=learn, inner=inner)
 
 
+def evaluation_blocks(diagram: Diagram) -> frozenset:
+    """The top-level blocks an evaluation cycle computes: those the env action (the sink) or an
+    alarm depends on.
+
+    Walking back from the sink along input and alarm connections, and along reward connections
+    into any block but a control block: outside learning a control block's reward only feeds
+    the discounted return of its dataset, which nothing reads (the return is zeroed at the next
+    run's start). A block reached only through such rewards (the thesis's ``f2`` and reward
+    accumulator ``acc``) is skipped in evaluation cycles; its state stays as the episode reset
+    left it, and the next run starts with a reset.
+    """
+    blocks = diagram.all_blocks()
+    live, todo = set(), [diagram.sink()]
+    while todo:
+        owner = diagram.owner(todo.pop())
+        if owner in live or owner not in diagram.blocks:
+            continue
+        live.add(owner)
+        for name in [owner] + [b.name for b in diagram.blocks[owner].inner]:
+            todo += diagram.inputs.get(name, []) + diagram.alarms.get(name, [])
+            if blocks[name].kind != "control":
+                todo += diagram.rewards.get(name, [])
+    return frozenset(live)
+
+
 def _wrap_error(block_name: str, what: str, err: Exception) -> DiagramError:
     msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
     return ShapeError(f"block {block_name!r}: its {what} failed with its connected inputs ({msg}); check the shapes "
                       f"and dtypes of the blocks feeding it")
 
 
-def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) -> CompiledDiagram:
-    """Check ``diagram`` against ``env`` and build its pure per-experiment functions."""
+def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None,
+                    prune_evaluation: bool = True) -> CompiledDiagram:
+    """Check ``diagram`` against ``env`` and build its pure per-experiment functions.
+
+    ``prune_evaluation``: evaluation cycles (``stages(False)``) skip the blocks outside
+    :func:`evaluation_blocks` (same actions, alarms and metrics; less work).
+    """
     if env_params is None:
         env_params = env.default_params
     if not isinstance(env.horizon, int) or isinstance(env.horizon, bool) or env.horizon <= 0:
@@ -124,6 +154,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
     blocks[REWARD] = placeholder(REWARD, (1,))
     blocks[LAST_ACTION] = placeholder(LAST_ACTION, tuple(env.action_shape))
     index = {name: i for i, name in enumerate(order)}
+    evaluated = evaluation_blocks(diagram) if prune_evaluation else frozenset(order)
 
     # -- shapes, block by block, in order ---------------------------------------------------
     key0 = jax.random.PRNGKey(0)
@@ -264,14 +295,17 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None) 
         """One cycle as a list of stages.
 
         ``learn`` True / False: a learning / evaluation run for every lane (an evaluation cycle
-        has no fit stage); ``None``: each lane's ``LaneState.learning`` says (traced, for per-lane
-        schedules; a lane that is not learning records nothing and is never due to fit). Lane
+        has no fit stage, and skips the blocks outside :func:`evaluation_blocks`); ``None``: each
+        lane's ``LaneState.learning`` says (traced, for per-lane schedules; a lane that is not
+        learning records nothing and is never due to fit). Lane
         stages are per-experiment code; fit and sparse stages run only in the experiments that
         need them (see :mod:`hrljax.run`).
         """
         segments: list = [[]]
         cuts: list = []
         for name in order[len(PLACEHOLDER_KINDS):]:
+            if learn is False and name not in evaluated:
+                continue
             for phase in block_phases(blocks[name]):
                 if isinstance(phase, FitPhase):
                     if learn is not False:

@@ -9,10 +9,14 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
   function with no framework (the speed limit for this CPU);
 * ``reps-eval`` / ``reps-learn`` — flat REPS (the learner with the most expensive fit).
 
-Every case starts from freshly initialised experiments (new seed per repetition) and repeats
-until it has run for at least ``--min-time`` seconds; the figure is env steps actually executed
-(finished lanes excluded) per second of wall time, compile time measured separately.
-Ratios are taken within one run of this script, as the machine is shared and noisy.
+Every case is compiled first (compile time measured separately). Then the cases are run in
+*rounds*: each round runs every case once, from freshly initialised experiments with the
+round's seed, so that all cases see the same load on a shared machine. Rounds go on until every
+case has run for ``--min-time`` seconds and at least ``--rounds`` times. A case's figure is env
+steps actually executed (finished lanes excluded) per second: ``lane_steps_per_s`` for its best
+round (noise only ever slows a run down) and ``mean_lane_steps_per_s`` over all rounds; the
+ratios use the best rounds. ``efficiency`` is the share of lane-cycles in which a lane was still
+running: a lock-step run lasts as long as its slowest experiment.
 """
 from __future__ import annotations
 
@@ -26,30 +30,48 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import hrljax  # noqa: E402,F401
 from hrljax import Runner, compile_diagram  # noqa: E402
 from hrljax.experiments import experiment  # noqa: E402
 
+CASES = ("graph-eval", "graph-learn", "fused-eval", "reps-eval", "reps-learn")
 
-def time_graph(exp, learn: bool, n_experiments: int, n_episodes: int, min_time: float, seed: int = 0) -> dict:
-    runner = Runner(compile_diagram(exp.diagram, exp.env), n_experiments, seed=seed)
-    state = runner.init()
-    compile_s = runner.compile(state)
+
+def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int):
+    """``(compile_s, run(seed) -> (seconds, lane steps [experiments]))`` for a compiled-diagram case."""
+    exp = experiment(algorithm, "small")
+    runner = Runner(compile_diagram(exp.diagram, exp.env), n_experiments)
+    compile_s = runner.compile(runner.init())
     fn = runner.learn if learn else runner.evaluate
-    run_s, steps, reps = 0.0, 0, 0
-    while run_s < min_time or reps == 0:
-        runner.seed = seed + reps
+
+    def run(seed: int):
+        runner.seed = seed
         state = jax.block_until_ready(runner.init())
         t0 = time.perf_counter()
         _, m = fn(state, n_episodes)
         jax.block_until_ready(m)
-        run_s += time.perf_counter() - t0
-        steps += int(np.asarray(m.lane_steps, np.int64).sum())
-        reps += 1
-    return {"lane_steps_per_s": steps / run_s, "compile_s": compile_s, "lane_steps": steps, "run_s": run_s,
-            "repetitions": reps}
+        return time.perf_counter() - t0, np.asarray(m.lane_steps, np.int64)
+
+    return compile_s, run
+
+
+def fused_case(n_experiments: int, n_episodes: int):
+    """``(compile_s, run(seed) -> (seconds, lane steps [experiments]))`` for the hand-written program."""
+    from bench_fused import make_fused_eval
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(make_fused_eval(n_experiments, n_episodes)).lower(jnp.int32(0)).compile()
+    compile_s = time.perf_counter() - t0
+
+    def run(seed: int):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(jnp.int32(seed)))
+        return time.perf_counter() - t0, np.asarray(out[2]).astype(np.int64)
+
+    return compile_s, run
 
 
 def main(argv=None) -> int:
@@ -58,42 +80,50 @@ def main(argv=None) -> int:
     ap.add_argument("--experiments", type=int, default=100, help="experiments (lanes), default 100")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per timed run, default 20")
     ap.add_argument("--min-time", type=float, default=2.0, help="seconds each case runs at least, default 2")
-    ap.add_argument("--cases", default="graph-eval,graph-learn,fused-eval,reps-eval,reps-learn",
-                    help="comma-separated subset of the cases")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds (runs of every case) at least, default 5")
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of the cases")
     args = ap.parse_args(argv)
-    if args.experiments < 1 or args.episodes < 1 or args.min_time <= 0:
-        sys.stderr.write("bench.py: error: --experiments, --episodes and --min-time must be positive\n")
+    if args.experiments < 1 or args.episodes < 1 or args.min_time <= 0 or args.rounds < 1:
+        sys.stderr.write("bench.py: error: --experiments, --episodes, --min-time and --rounds must be positive\n")
         return 2
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
-    known = {"graph-eval", "graph-learn", "fused-eval", "reps-eval", "reps-learn"}
-    unknown = [c for c in cases if c not in known]
+    unknown = [c for c in cases if c not in CASES]
     if unknown:
-        sys.stderr.write(f"bench.py: error: unknown case(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}\n")
+        sys.stderr.write(f"bench.py: error: unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}\n")
         return 2
-    results = {}
-    hpgpe = experiment("h-pgpe", "small")
+    runs = {}
     for case in cases:
         if case == "fused-eval":
-            from bench_fused import run_fused_eval
-
-            r = run_fused_eval(args.experiments, args.episodes, min_time=args.min_time)
-            results[case] = {"lane_steps_per_s": r["lane_steps"] / r["run_s"], "compile_s": r["compile_s"],
-                             "lane_steps": r["lane_steps"], "run_s": r["run_s"], "repetitions": r["n_runs"]}
-        elif case.startswith("graph-"):
-            results[case] = time_graph(hpgpe, case == "graph-learn", args.experiments, args.episodes, args.min_time)
+            runs[case] = fused_case(args.experiments, args.episodes)
         else:
-            reps = experiment("reps", "small")
-            results[case] = time_graph(reps, case == "reps-learn", args.experiments, args.episodes, args.min_time)
+            algorithm = "h-pgpe" if case.startswith("graph-") else "reps"
+            runs[case] = graph_case(algorithm, case.endswith("-learn"), args.experiments, args.episodes)
+    stats = {c: {"run_s": 0.0, "lane_steps": 0, "best": 0.0, "lane_cycles": 0, "rounds": 0} for c in cases}
+    seed = 0
+    while seed < args.rounds or any(s["run_s"] < args.min_time for s in stats.values()):
+        for case in cases:
+            dt, steps = runs[case][1](seed)
+            s = stats[case]
+            s["run_s"] += dt
+            s["lane_steps"] += int(steps.sum())
+            s["lane_cycles"] += int(steps.max()) * len(steps)
+            s["best"] = max(s["best"], steps.sum() / dt)
+            s["rounds"] += 1
+        seed += 1
+    results = {}
+    for case in cases:
+        s = stats[case]
+        results[case] = {"lane_steps_per_s": s["best"], "mean_lane_steps_per_s": s["lane_steps"] / s["run_s"],
+                         "compile_s": runs[case][0], "lane_steps": s["lane_steps"], "run_s": s["run_s"],
+                         "repetitions": s["rounds"], "efficiency": s["lane_steps"] / s["lane_cycles"]}
         r = results[case]
-        print(f"{case:12s} {r['lane_steps_per_s']:>14,.0f} lane-steps/s   compile {r['compile_s']:6.2f} s   "
-              f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s)", flush=True)
+        print(f"{case:12s} {r['lane_steps_per_s']:>12,.0f} lane-steps/s (best; mean {r['mean_lane_steps_per_s']:>12,.0f})"
+              f"   compile {r['compile_s']:6.2f} s   efficiency {r['efficiency']:.2f}   "
+              f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s, {r['repetitions']} runs)", flush=True)
     ratios = {}
-    if "graph-eval" in results and "fused-eval" in results:
-        ratios["graph-eval / fused-eval"] = results["graph-eval"]["lane_steps_per_s"] / results["fused-eval"]["lane_steps_per_s"]
-    if "graph-learn" in results and "graph-eval" in results:
-        ratios["graph-learn / graph-eval"] = results["graph-learn"]["lane_steps_per_s"] / results["graph-eval"]["lane_steps_per_s"]
-    if "reps-learn" in results and "reps-eval" in results:
-        ratios["reps-learn / reps-eval"] = results["reps-learn"]["lane_steps_per_s"] / results["reps-eval"]["lane_steps_per_s"]
+    for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("reps-learn", "reps-eval")):
+        if a in results and b in results:
+            ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]
     for k, v in ratios.items():
         print(f"{k:26s} {v:.2f}")
     if args.json:

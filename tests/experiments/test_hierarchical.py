@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -139,3 +140,27 @@ def test_cli_help_explains_every_option():
     assert r.returncode == 0
     for opt in ("--algorithm", "--domain", "--experiments", "--epochs", "--seed", "--first-experiment", "--out"):
         assert opt in r.stdout
+
+
+def test_evaluation_skips_the_reward_blocks_and_changes_no_result(hpgpe):
+    """Evaluation cycles compute only what the actions and alarms depend on: for H-PGPE not f2
+    (the low level's reward) nor the reward accumulator. J, L and everything learnt afterwards
+    are bit for bit those of the unpruned program."""
+    from hrljax.compile import evaluation_blocks
+
+    exp, pruned = hpgpe
+    assert evaluation_blocks(exp.diagram) == {"high", "f1", "low"}
+    full = compile_diagram(exp.diagram, exp.env, prune_evaluation=False)
+    out = []
+    for compiled in (pruned, full):
+        runner = Runner(compiled, 2, seed=5)
+        state, metrics = runner.init(), []
+        for run, n in ((runner.learn, 20), (runner.evaluate, 5), (runner.learn, 20), (runner.evaluate, 5)):
+            state, m = run(state, n)
+            metrics += [np.asarray(m.J), np.asarray(m.L)]
+        learnt = [np.asarray(x) for b in ("high", "low") for x in jax.tree_util.tree_leaves(state.blocks[b].core.learner)]
+        out.append((metrics, learnt, np.asarray(state.blocks["acc"].acc)))
+    for a, b in zip(out[0][0] + out[0][1], out[1][0] + out[1][1]):
+        np.testing.assert_array_equal(a, b)
+    # the pruned evaluation left the accumulator as the last episode reset did (0)
+    assert np.all(out[0][2] == 0.0) and not np.all(out[1][2] == 0.0)
