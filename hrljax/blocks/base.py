@@ -140,6 +140,9 @@ class Block(NamedTuple):
         bounds of the values it can take (checked against a selector's lists); else ``None``.
       lists: a selector's block lists, a tuple of tuples of blocks (``inner`` is their
         concatenation); empty for every other block.
+      dataset: learning blocks: ``dataset(state)`` -> the
+        :class:`~hrljax.learners.base.Dataset` the state holds (what the next fit reads); the
+        ``data`` fields themselves are the block's own storage.
 
     A block with ``inner`` blocks keeps their states in a dict field ``inner`` of its state,
     keyed by inner block name (the compiler reads inner outputs and alarms from there).
@@ -161,6 +164,7 @@ class Block(NamedTuple):
     n_keys: int = 0
     index_range: Optional[tuple] = None
     lists: tuple = ()
+    dataset: Optional[Callable[[PyTree], Any]] = None
 
 
 def block_phases(block: Block) -> tuple:

@@ -8,7 +8,7 @@ theta in [-pi, pi] (theta_dot ignored) -> 150 one-hot features.
 * ``gpomdp``: diagonal Gaussian a ~ N(w . phi, sigma^2), w = 0, sigma = 0.03 learned (std in
   the parameter vector), GPOMDP with the adaptive step eps = 1e-5, fit every 40 episodes,
   evaluation 40 episodes; the M-2018 score aliasing when the preset says so. Its step buffer
-  holds 40 x 5000 rows (8.4 MB per experiment); the fit visits only the valid rows, in chunks,
+  holds 40 x 5000 rows (9.6 MB per experiment); the fit visits only the valid rows, in chunks,
   with a baseline table bounded by the horizon (``max_episode_steps``).
 * ``pgpe`` / ``reps`` / ``rwr``: deterministic a = w . phi, theta = w ~ N(mu, diag sigma^2)
   (150-D), mu = 0, sigma = 0.4; PGPE with the adaptive step eps = 1.5, REPS with KL bound 1.0,

@@ -9,7 +9,7 @@ through the runner's :class:`~hrljax.run.Recording` are collected.
 **Checkpoints and resume.** With ``checkpoint=DIR`` the state at each sync point (every lane has
 completed the same evaluation point) goes to ``DIR/epoch-XXXX.{npz,json}``
 (:mod:`hrljax.checkpoint`): the runner state without its dataset buffers (``data`` fields; a
-learning run starts by emptying them, and the flat GPOMDP's buffer is 840 MB for 100
+learning run starts by emptying them, and the flat GPOMDP's buffer is 960 MB for 100
 experiments), the curves and recordings so far, the lane-step count and a divergence mask. With
 ``resume=True`` the run continues after the newest checkpoint, whose campaign and settings must
 match; the rest of the run is the same computation on the same state, so it ends with the same

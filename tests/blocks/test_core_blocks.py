@@ -137,12 +137,13 @@ def test_thesis_low_level_horizon_100_occupies_101_env_steps():
 
 
 def test_high_level_wakes_one_cycle_after_low_alarm_and_records_the_segment():
-    rows = trace(two_level(h_low=3, low_fit=100, high_fit=100), 9)
+    compiled = two_level(h_low=3, low_fit=100, high_fit=100)
+    rows = trace(compiled, 9)
     high = [r.blocks["high"] for r in rows]
     # high is called at c4 (sees low's alarm of c3: one-cycle delay) and at c8
     assert [int(h.core.n_rows) for h in high] == [0, 0, 0, 0, 1, 1, 1, 1, 2, 2]
     # the first high-level transition: s = obs at reset ([0]), s' = obs at c4 ([4]), reward = r_4 = 4
-    steps = high[4].data[0]
+    steps = compiled.diagram.blocks["high"].dataset(high[4]).steps
     assert float(steps.s[0, 0]) == 0 and float(steps.s_next[0, 0]) == 4 and float(steps.r[0]) == 4
     # high's new reference is drawn at c4, before low's reset in the same cycle
     assert int(high[4].core.learner.n_starts) == 1
@@ -167,25 +168,30 @@ def test_fit_by_episodes_gets_complete_dataset_before_next_action():
 
 
 def test_env_last_accepts_sleeping_block_and_counts_truncated_episodes():
-    rows = trace(two_level(h_low=3, low_fit=100, high_fit=100, absorb_at=6), 6)
+    compiled = two_level(h_low=3, low_fit=100, high_fit=100, absorb_at=6)
+    rows = trace(compiled, 6)
     final = rows[6]
     high, low = final.blocks["high"], final.blocks["low"]
+    high_steps = compiled.diagram.blocks["high"].dataset(high).steps
+    low_steps = compiled.diagram.blocks["low"].dataset(low).steps
     assert bool(final.last)
     # high: called at c4 (alarm) and c6 (env last): two rows, the last one absorbing and last
     assert int(high.core.n_rows) == 2
-    assert bool(high.data[0].last[1]) and bool(high.data[0].absorbing[1])
+    assert bool(high_steps.last[1]) and bool(high_steps.absorbing[1])
     # low: own episode 1 (c1-c3), reset at c4, then c5, c6 (env last): 5 rows, 2 episodes
     assert int(low.core.n_rows) == 5 and int(low.core.ep_count) == 2
-    assert bool(low.data[0].last[4])
+    assert bool(low_steps.last[4])
     # no action is drawn at env last
     assert float(low.output[0]) == float(rows[5].blocks["low"].output[0])
 
 
 def test_evaluation_never_fits_and_keeps_no_dataset():
-    rows = trace(two_level(h_low=3, low_fit=1, high_fit=1), 12, learn=False)
+    compiled = two_level(h_low=3, low_fit=1, high_fit=1)
+    rows = trace(compiled, 12, learn=False)
     assert int(rows[-1].blocks["low"].core.learner.n_fits) == 0
     assert int(rows[-1].blocks["low"].core.ep_count) == 3  # the counter still grows
-    assert float(jnp.abs(rows[-1].blocks["low"].data[0].r).sum()) == 0.0
+    steps = compiled.diagram.blocks["low"].dataset(rows[-1].blocks["low"]).steps
+    assert float(jnp.abs(steps.r).sum()) == 0.0 and not bool(jnp.any(steps.last))
 
 
 def test_fit_by_steps_uses_equality_and_ignores_episode_boundaries():

@@ -22,6 +22,12 @@ class Probe(NamedTuple):
     n_starts: jax.Array
 
 
+
+def steps_of(sel, st, name):
+    """The step buffer of the control block ``name`` inside selector ``sel`` (state ``st``)."""
+    block = {b.name: b for b in sel.inner}[name]
+    return block.dataset(st.inner[name]).steps
+
 def probe_learner() -> Learner:
     """act = [1000 n_fits + 10 n_starts + obs[0]]: the action shows the learner's counters."""
 
@@ -126,7 +132,7 @@ def test_control_block_later_in_a_list_records_the_previous_output_as_its_state(
     st = sel.reset(st, [idx(0), x(1.0)], ctx(sel))
     assert float(st.output[0]) == 10.0 * 1 + 10.0  # act: 10 n_starts + obs, obs = scale(1)
     st = sel.step(st, [idx(0), x(2.0)], ctx(sel, learn=True))
-    steps = st.inner["c"].data[0]
+    steps = steps_of(sel, st, "c")
     assert float(steps.s[0, 0]) == 10.0 and float(steps.s_next[0, 0]) == 20.0
     assert float(st.output[0]) == 20.0 + 10.0
 
@@ -166,7 +172,8 @@ def test_two_lists_switching_back_and_forth_across_episodes(first_fixed):
     else:  # thesis-era flags: A continues its own episode across the env reset, recording a stale
         # transition from episode 1 into episode 2 (which completes its batch of 2: a fit)
         assert starts(st, "A") == 1 and fits(st, "A") == 2 and rows(st, "A") == 0
-        assert float(st.inner["A"].data[0].s[1, 0]) == 5.0 and float(st.inner["A"].data[0].s_next[1, 0]) == 6.0
+        steps = steps_of(sel, st, "A")
+        assert float(steps.s[1, 0]) == 5.0 and float(steps.s_next[1, 0]) == 6.0
     assert rows(st, "B") == 1  # B neither reset its data nor recorded
 
 
@@ -214,13 +221,13 @@ def test_inner_blocks_take_their_own_reward_and_alarm():
              "ev": InnerContext(jnp.float32(0.0), jnp.array(False))}
     st = sel.reset(st, [idx(0), x(1.0)], ctx(sel, inner=links))
     st = sel.step(st, [idx(0), x(2.0)], ctx(sel, inner=links))
-    assert float(st.inner["c"].data[0].r[0]) == 6.0  # the live output of r, computed this cycle
+    assert float(steps_of(sel, st, "c").r[0]) == 6.0  # the live output of r, computed this cycle
     st = sel.step(st, [idx(1), x(-1.0)], ctx(sel, inner=links))  # list 1 first: reset (ev evaluates psi)
     assert not bool(st.inner["ev"].alarm)
     st = sel.step(st, [idx(1), x(-1.0)], ctx(sel, inner=links))  # ev low -> d asleep
     assert rows(st, "d") == 0
     st = sel.step(st, [idx(1), x(2.0)], ctx(sel, inner=links))  # ev fires this cycle -> d wakes, reward -5
-    assert rows(st, "d") == 1 and float(st.inner["d"].data[0].r[0]) == -5.0
+    assert rows(st, "d") == 1 and float(steps_of(sel, st, "d").r[0]) == -5.0
 
 
 def test_inner_fit_phases_are_exposed_and_due_only_when_called():

@@ -38,13 +38,13 @@ def test_builds_and_compiles(alg):
     if alg == "gpomdp":
         assert isinstance(core.learner, GPOMDPState)
         assert core.learner.params.W.shape == (1, 150) and core.learner.params.std.shape == (1,)
-        steps, _ = lane.blocks["agent"].data
-        assert steps.s.shape == (40 * 5000, 4)
+        steps = jax.eval_shape(c.diagram.blocks["agent"].dataset, lane.blocks["agent"]).steps
+        assert steps.s.shape == (40 * 5000, 4) and steps.a.shape == (40 * 5000, 1)
     else:
         assert isinstance(core.learner, PGPEState)
         assert core.learner.rho.mu.shape == (150,) and core.learner.theta.shape == (150,)
-        steps, episodes = lane.blocks["agent"].data
-        assert steps.s.shape[0] == 0 and episodes.info.shape == (20, 150)
+        ds = jax.eval_shape(c.diagram.blocks["agent"].dataset, lane.blocks["agent"])
+        assert ds.steps.s.shape[0] == 0 and ds.episodes.info.shape == (20, 150)
 
 
 @pytest.mark.parametrize("alg", ["gpomdp", "reps"])
