@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import mask_inactive, restore_data, strip_data
+from hrljax.blocks.base import mask_inactive, restore_data, select_tree, strip_data
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
 
@@ -95,6 +95,13 @@ def _learner_of(block_state):
     return getattr(core, "learner", block_state)
 
 
+def _write_lane(batch, i, old, new):
+    """``batch`` with lane ``i`` set to ``new``, writing only the leaves that are not ``old``'s
+    (the same tracer: returned untouched). One kernel less per leaf on CPU, and the slice that
+    produced an untouched leaf becomes dead code."""
+    return jax.tree_util.tree_map(lambda x, o, y: x if y is o else x.at[i].set(y), batch, old, new)
+
+
 def fit_due(lanes: LaneState, name: str, phase, row=None):
     """Fit block ``name`` in the lanes that are due; returns ``(lanes, fitted)``.
 
@@ -134,10 +141,9 @@ def fit_due(lanes: LaneState, name: str, phase, row=None):
         i = jnp.argmax(due)
         lane = jax.tree_util.tree_map(lambda x: x[i], bs)
         new = phase.fit(lane)
-        # only the leaves the fit changed are written back; the data buffers (read-only here)
-        # stay out of the loop and cond carries, which would otherwise copy them
-        small = jax.tree_util.tree_map(lambda x, old, y: x if y is old else x.at[i].set(y),
-                                       small, strip_data(lane), strip_data(new))
+        # the data buffers (read-only here) stay out of the loop and cond carries, which would
+        # otherwise copy them
+        small = _write_lane(small, i, strip_data(lane), strip_data(new))
         if out is not None:
             out = (out[0].at[i].set(fit_row(row, new)), out[1].at[i].set(True))
         return small, due.at[i].set(False), out
@@ -164,68 +170,79 @@ def append_rows(history, count, fitted, index=()):
 DENSE_MAX_ELEMENTS = 64  # a rare phase writing at most this many values per lane runs densely
 
 
-def _written_elements(fn, lane) -> int:
-    """Values per lane that ``fn(lane) -> lane`` writes: the size of the leaves it returns
-    changed (found at trace time; ``lane`` may be abstract)."""
-    sizes = []
+def _written_leaves(fn, lane) -> list:
+    """For each leaf of ``lane``, whether ``fn(lane) -> lane`` writes it (returns another value
+    than the one it got), found at trace time (``lane`` may be abstract)."""
+    changed = []
 
     def probe(lane):
         new = fn(lane)
-        sizes.append(sum(math.prod(x.shape) for x, old in zip(jax.tree_util.tree_leaves(new),
-                                                              jax.tree_util.tree_leaves(lane)) if x is not old))
+        changed.extend(x is not old for x, old in zip(jax.tree_util.tree_leaves(new), jax.tree_util.tree_leaves(lane)))
         return 0
 
     jax.eval_shape(probe, lane)
-    return sizes[0]
+    return changed
 
 
-def _where(lanes: LaneState, which, fn, part=lambda lane: lane):
-    """``part`` of the lanes after ``fn(lane, i) -> lane`` in the lanes ``which``, unchanged elsewhere.
+def _where(lanes: LaneState, which, fn) -> LaneState:
+    """The lanes after ``fn(lane, i) -> lane`` in the lanes ``which``, unchanged elsewhere.
 
-    Runs only in the cycles where some lane needs it (a ``cond``), one of two ways:
+    Runs only in the cycles where some lane needs it (a ``cond`` / ``switch``) and carries only
+    the leaves ``fn`` writes through it (the others are read, never copied), one of two ways:
 
-    * *dense*, when ``fn`` writes at most :data:`DENSE_MAX_ELEMENTS` values per lane: ``fn`` for
-      every lane at once, kept where ``which``. The ``cond`` also makes XLA compute the result
-      once: fused into every consumer instead, a random draw would be recomputed in each.
-    * *lane by lane* otherwise (e.g. drawing a 150-dimensional theta): a ``while_loop`` visits
-      the lanes ``which``, slicing one lane out and writing back only the leaves ``fn`` changed,
-      so the cost is that of the few lanes that need it.
+    * *lane by lane*: a ``while_loop`` visits the lanes ``which``, so the cost is that of the few
+      lanes that need it. Always so when ``fn`` writes more than :data:`DENSE_MAX_ELEMENTS`
+      values per lane (e.g. drawing a 150-dimensional theta), else when one lane needs it.
+    * *dense*, when two or more lanes need a phase that writes little: ``fn`` for every lane at
+      once, kept where ``which`` (about the cost of two visits). Either way the result leaves
+      the ``cond`` computed once: fused into every consumer instead, XLA would recompute a
+      random draw in each.
+
+    Measured on 100 lanes of H-PGPE evaluation: 26.5 (always lane by lane) / 17.6 (always
+    dense) / 17.5 us per cycle on the small domain, 23.3 / 24.5 / 21.1 on the regular one, whose
+    random env reset is dear to compute for every lane.
     """
     small = strip_data(lanes)
     zero = _zero_data(lanes)
     one = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), small)
-    dense = _written_elements(lambda l: strip_data(fn(restore_data(l, zero), jnp.int32(0))), one) \
-        <= DENSE_MAX_ELEMENTS
+    lane_fn = lambda lane, i: strip_data(fn(restore_data(lane, zero), i))  # noqa: E731
+    changed = _written_leaves(lambda lane: lane_fn(lane, jnp.int32(0)), one)
+    leaves, treedef = jax.tree_util.tree_flatten(small)
 
-    def every_lane(small):
-        def lane_fn(lane, w, i):
-            new = strip_data(fn(restore_data(lane, zero), i))
-            return jax.tree_util.tree_map(lambda n, o: o if n is o else jnp.where(w, n, o), new, lane)
+    def written(tree):
+        return [x for x, c in zip(jax.tree_util.tree_leaves(tree), changed) if c]
 
-        return part(jax.vmap(lane_fn)(small, which, jnp.arange(which.shape[0], dtype=jnp.int32)))
+    per_lane = sum(math.prod(x.shape[1:]) for x in written(small))
+    lane_index = jnp.arange(which.shape[0], dtype=jnp.int32)
 
-    def lane_by_lane(small):
+    def every_lane(_):
+        return written(jax.vmap(lambda lane, w, i: select_tree(w, lane_fn(lane, i), lane))(small, which, lane_index))
+
+    def lane_by_lane(_):
         def visit(carry):
-            small, left = carry
+            out, left = carry
             i = jnp.argmax(left)
-            lane = jax.tree_util.tree_map(lambda x: x[i], small)
-            new = strip_data(fn(restore_data(lane, zero), i))
-            # a leaf returned untouched (the same tracer) is not written back: one kernel less
-            # per leaf on CPU, and its slice above is dead code
-            small = jax.tree_util.tree_map(lambda x, old, y: x if y is old else x.at[i].set(y), small, lane, new)
-            return small, left.at[i].set(False)
+            # lane i's own values are still the original ones: read them from ``small``
+            new = written(lane_fn(jax.tree_util.tree_map(lambda x: x[i], small), i))
+            return [o.at[i].set(y) for o, y in zip(out, new)], left.at[i].set(False)
 
-        return part(jax.lax.while_loop(lambda c: jnp.any(c[1]), visit, (small, which))[0])
+        return jax.lax.while_loop(lambda c: jnp.any(c[1]), visit, (written(small), which))[0]
 
-    return jax.lax.cond(jnp.any(which), every_lane if dense else lane_by_lane, part, small)
+    unchanged = lambda _: written(small)  # noqa: E731
+    if per_lane > DENSE_MAX_ELEMENTS:
+        out = jax.lax.cond(jnp.any(which), lane_by_lane, unchanged, None)
+    else:  # one lane: visit it; more: all at once (computing every lane costs about two visits)
+        n = jnp.sum(which.astype(jnp.int32))
+        out = jax.lax.switch(jnp.minimum(n, 2), (unchanged, lane_by_lane, every_lane), None)
+    out = iter(out)
+    merged = [next(out) if c else x for x, c in zip(leaves, changed)]
+    return restore_data(jax.tree_util.tree_unflatten(treedef, merged), lanes)
 
 
 def sparse_due(lanes: LaneState, st, active) -> LaneState:
     """Run a rarely needed block phase (stage ``st``) only in the lanes that need it (:func:`_where`)."""
     which = active & jax.vmap(st.phase.which)(lanes.blocks[st.block])
-    new = _where(lanes, which, lambda lane, i: st.fn(lane, jnp.ones((), bool)),
-                 part=lambda lane: lane.blocks[st.block])
-    return lanes._replace(blocks={**lanes.blocks, st.block: restore_data(new, lanes.blocks[st.block])})
+    return _where(lanes, which, lambda lane, i: st.fn(lane, jnp.ones((), bool)))
 
 
 def reset_where(lanes: LaneState, which, start) -> LaneState:
@@ -234,7 +251,7 @@ def reset_where(lanes: LaneState, which, start) -> LaneState:
     Episodes end in a few lanes per cycle: a reset is computed only in the cycles where one ends,
     and lane by lane when it writes much (e.g. a 150-dimensional theta).
     """
-    return restore_data(_where(lanes, which, start), lanes)
+    return _where(lanes, which, start)
 
 
 def cycle(stages, lanes: LaneState, active, rows: dict = None):

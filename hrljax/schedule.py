@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hrljax.blocks.base import select_tree
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
 from hrljax.run import Recording, append_rows, cycle, fit_row, reset_where
@@ -105,8 +106,7 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
         """A new episode in the lanes ``which``; a new segment (begin_run) where ``starting``."""
         def start_one(lane, i):
             fresh = compiled.begin_run(lane)
-            lane = jax.tree_util.tree_map(lambda a, b: b if a is b else jnp.where(lanes.starting[i], a, b),
-                                          fresh, lane)
+            lane = select_tree(lanes.starting[i], fresh, lane)
             return compiled.reset(lane._replace(learning=lanes.segment[i] % 2 == 1))
 
         state = reset_where(lanes.state, which, start_one)

@@ -225,7 +225,12 @@ def control_block(
         return state._replace(output=a, core=started)
 
     def act(state, inputs, ctx):
-        """Draw the next action after a recorded transition (the orphan one included)."""
+        """Draw the next action after a recorded transition (the orphan one included).
+
+        A sparse phase (``which = recorded``): a block that sleeps between alarms draws only in
+        the cycles where some experiment recorded, and the draw is computed once, not fused
+        into (and recomputed by) each of its consumers.
+        """
         c = state.core
         a = learner.act(c.learner, flat_inputs(inputs), ctx.key[0]).astype(c.a_pending.dtype)
         take = c.recorded & ~ctx.last

@@ -132,12 +132,15 @@ def gpomdp_gradient(scores: Array, r: Array, last: Array, n_steps: Array, gamma:
 
 #: Rows of the step buffer processed at once by :func:`gpomdp_gradient_chunked`.
 def default_chunk(capacity: int) -> int:
-    """Rows per chunk of a fit over a ``capacity``-row buffer: 1/16 of it, within [256, 4096].
+    """Rows per chunk of a fit over a ``capacity``-row buffer: all of it up to 1024 rows (one
+    pass; e.g. a low level's 10 x 100 rows, always full), else 1/16 of it within [256, 4096].
 
-    A fit costs its valid rows rounded up to a chunk, so small chunks waste little when a big
-    buffer is mostly empty (a high-level block's 2000 rows hold ~100); large ones vectorise
-    better (the flat GPOMDP's 200 000 rows).
+    A fit costs its valid rows rounded up to a chunk plus a fixed cost per chunk: small chunks
+    waste little when a big buffer is mostly empty (a high level's 2000 rows hold ~100), large
+    ones vectorise better (the flat GPOMDP's 200 000 rows).
     """
+    if capacity <= 1024:
+        return max(1, int(capacity))
     return int(min(4096, max(256, capacity // 16)))
 
 
