@@ -108,14 +108,13 @@ def evaluation_blocks(diagram: Diagram) -> frozenset:
     """The top-level blocks an evaluation cycle computes: those the env action (the sink) or an
     alarm depends on.
 
-    Walking back from the sink along input and alarm connections, and along reward connections
-    into any block but a control block: outside learning a control block's reward only feeds
-    the discounted return of its dataset, which nothing reads (the return is zeroed at the next
-    run's start). A block reached only through such rewards (the thesis's ``f2`` and reward
-    accumulator ``acc``) is skipped in evaluation cycles; its state stays as the episode reset
-    left it, and the next run starts with a reset.
+    Walking back from the sink along input and alarm connections only. Reward connections go
+    into learning blocks alone (:meth:`Diagram.check`), and outside learning a control block's
+    reward only feeds the discounted return of its dataset, which nothing reads (the return is
+    zeroed at the next run's start). A block reached only through rewards (the thesis's ``f2``
+    and reward accumulator ``acc``) is skipped in evaluation cycles; its state stays as the
+    episode reset left it, and the next run starts with a reset.
     """
-    blocks = diagram.all_blocks()
     live, todo = set(), [diagram.sink()]
     while todo:
         owner = diagram.owner(todo.pop())
@@ -124,8 +123,6 @@ def evaluation_blocks(diagram: Diagram) -> frozenset:
         live.add(owner)
         for name in [owner] + [b.name for b in diagram.blocks[owner].inner]:
             todo += diagram.inputs.get(name, []) + diagram.alarms.get(name, [])
-            if blocks[name].kind != "control":
-                todo += diagram.rewards.get(name, [])
     return frozenset(live)
 
 

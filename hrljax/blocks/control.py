@@ -120,7 +120,8 @@ def control_block(
         a_spec = jax.eval_shape(learner.act, lstate, jax.ShapeDtypeStruct((ds,), jnp.float32), key)
         info_spec = jax.eval_shape(learner.episode_info, lstate)
         a0 = jnp.zeros(a_spec.shape, a_spec.dtype)
-        width = 2 * ds + math.prod(a_spec.shape) + 3
+        z = jnp.zeros((ds,), jnp.float32)
+        width = _pack_step(z, a0, 0.0, z, False, False).shape[0]
         n_info = sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(info_spec))
         steps = jnp.zeros((step_capacity, width), jnp.float32)
         episodes = jnp.zeros((episode_capacity, 1 + n_info), jnp.float32)
@@ -199,9 +200,9 @@ def control_block(
         """The :class:`~hrljax.learners.base.Dataset` the block's state holds (what a fit reads)."""
         c = state.core
         rows, table = state.data
-        flat, unravel = ravel_pytree(learner.episode_info(c.learner))
-        info = jax.vmap(lambda x: unravel(x.astype(flat.dtype)))(table[:, 1:]) if flat.size else \
-            learner.episode_info(c.learner)
+        one = learner.episode_info(c.learner)
+        flat, unravel = ravel_pytree(one)
+        info = jax.vmap(lambda x: unravel(x.astype(flat.dtype)))(table[:, 1:]) if flat.size else one
         steps = _unpack_steps(rows, c.s_pending.shape[0], c.a_pending)
         return Dataset(steps, c.n_rows, EpisodeTable(J=table[:, 0], info=info), c.ep_count)
 
