@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from hrljax.blocks.base import mask_inactive, restore_data, select_tree, strip_data
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
+from hrljax.rows import set_rows
 
 
 class Recording(NamedTuple):
@@ -163,7 +164,7 @@ def append_rows(history, count, fitted, index=()):
     """
     rows, hit = fitted
     at = jnp.where(hit, count, history.shape[-2])  # out of range -> dropped
-    history = history.at[(jnp.arange(rows.shape[0]),) + tuple(index) + (at,)].set(rows, mode="drop")
+    history = set_rows(history, (jnp.arange(rows.shape[0]),) + tuple(index) + (at,), rows)
     return history, count + hit.astype(count.dtype)
 
 
@@ -299,7 +300,7 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
         k = episode[exps] - (n_episodes - n_keep)
         j = t[exps] // every
         ok = mask[exps] & (k >= 0) & (t[exps] % every == 0) & (j < n_points)
-        return traj.at[jnp.arange(n_rec), jnp.where(ok, k, n_keep), j].set(obs, mode="drop")
+        return set_rows(traj, (jnp.arange(n_rec), jnp.where(ok, k, n_keep), j), obs)
 
     def run(lanes: LaneState, n_episodes):
         n_episodes = jnp.asarray(n_episodes, jnp.int32)

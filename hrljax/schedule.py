@@ -33,6 +33,7 @@ import numpy as np
 from hrljax.blocks.base import select_tree
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
+from hrljax.rows import set_rows
 from hrljax.run import Recording, append_rows, cycle, fit_row, reset_where
 
 SHRINK_SIZES = (16, 2)
@@ -127,7 +128,7 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
         j = tt // every
         ok = present & m & (slot >= 0) & (k >= 0) & (tt % every == 0) & (j < n_samples)
         big = len(plan.trajectory_points)
-        return traj.at[jnp.where(ok, slot, big), jnp.arange(n_rec), k, j].set(obs, mode="drop")
+        return set_rows(traj, (jnp.where(ok, slot, big), jnp.arange(n_rec), k, j), obs)
 
     def advance(carry: Carry, stop, min_active, max_cycles) -> Carry:
         lanes, traj = carry

@@ -28,6 +28,7 @@ from jax.flatten_util import ravel_pytree
 
 from hrljax.blocks.base import Block, FitPhase, SparsePhase, flat_inputs, input_size
 from hrljax.errors import ControlBlockError
+from hrljax.rows import set_row
 from hrljax.learners.base import Dataset, EpisodeTable, Learner, StepBuffer
 
 
@@ -168,10 +169,10 @@ def control_block(
             if step_capacity:
                 row = _pack_step(c.s_pending, c.a_pending, ctx.reward, s, ctx.absorbing | term, ctx.last | local_last)
                 at = jnp.where(keep, n_rows, step_capacity)  # out of range -> dropped
-                steps = steps.at[at].set(row, mode="drop")
+                steps = set_row(steps, at, row)
             at = jnp.where(keep & ep_end, ep_count, episode_capacity)
             info = ravel_pytree(learner.episode_info(c.learner))[0].astype(jnp.float32)
-            episodes = episodes.at[at].set(jnp.concatenate([jnp.reshape(ret, (1,)), info]), mode="drop")
+            episodes = set_row(episodes, at, jnp.concatenate([jnp.reshape(ret, (1,)), info]))
         n_rows = jnp.where(recorded, n_rows + 1, n_rows)
         ep_count = jnp.where(recorded & ep_end, ep_count + 1, ep_count)
         if learning:

@@ -22,6 +22,7 @@ from hrljax.learners.base import (
     valid_mask,
 )
 from hrljax.policies import Policy
+from hrljax.rows import add_rows
 
 
 def policy_gradient(policy: Policy, optimizer: optax.GradientTransformation, fit, gamma: float,
@@ -226,11 +227,11 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         tt = jnp.where(take & (t < T), t, T)
         psi2 = jnp.square(psi)
         # scatter-adds into the carried tables (in place; index T or E = dropped): O(B P) a chunk
-        num = num.at[tt].add(rho[:, None] * psi2, mode="drop")
-        den = den.at[tt].add(psi2, mode="drop")
+        num = add_rows(num, tt, rho[:, None] * psi2)
+        den = add_rows(den, tt, psi2)
         if aliasing:
             ee = jnp.where(last & (ep < E), ep, E)
-            psi_end = psi_end.at[ee].add(psi, mode="drop")
+            psi_end = add_rows(psi_end, ee, psi)
         return run, num, den, psi_end, n_complete + jnp.sum(last.astype(jnp.int32))
 
     zT = jnp.zeros((T, P), jnp.float32)

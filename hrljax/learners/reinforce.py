@@ -25,6 +25,7 @@ from hrljax.learners.base import (
 from hrljax.learners.gpomdp import GPOMDPState, episode_indices, policy_gradient
 from hrljax.learners.pgpe import pgpe_gradient
 from hrljax.policies import Policy
+from hrljax.rows import add_rows
 
 #: Rows of the step buffer processed at once when summing per-episode quantities: bounds the
 #: memory of a fit to ``[chunk, n_params]`` whatever the buffer's capacity.
@@ -75,7 +76,7 @@ def episode_sums(row_fn: Callable[[Array, Array], Array], steps: StepBuffer, n_s
         take_b = take.reshape((B,) + (1,) * (vals.ndim - 1))
         vals = jnp.where(take_b, w.reshape(take_b.shape) * vals, 0.0)
         e = jnp.where(take & (e < n_episodes), e, n_episodes)  # out of range -> dropped
-        return out + jax.ops.segment_sum(vals, e, num_segments=n_episodes + 1)[:n_episodes]
+        return out + add_rows(jnp.zeros((n_episodes,) + vals.shape[1:], vals.dtype), e, vals)
 
     return jax.lax.fori_loop(0, n_chunks, body, out0)
 

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from hrljax import Runner, compile_diagram
+from hrljax import Runner, _xla_flags, compile_diagram
 from hrljax.experiments import experiment
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -61,6 +61,19 @@ def test_experiment_k_of_a_batch_equals_the_same_experiment_in_a_shifted_batch(r
     np.testing.assert_array_equal(np.asarray(state_b.blocks["high"].core.learner.params.W)[:2],
                                   np.asarray(state4.blocks["high"].core.learner.params.W)[2:])
     assert len({tuple(np.round(row, 3)) for row in J4}) > 1  # the experiments really differ
+
+
+def test_the_whole_learning_run_compiles_to_one_function(runners):
+    """With XLA's loop hoisting on (hrljax._xla_flags), the run's while loop, fits included, is
+    one function: no scatter in it (hrljax.rows), no while left at the top level."""
+    if not _xla_flags.HOISTED_LOOPS:
+        pytest.skip("XLA loop hoisting is off in this process")
+    runner = runners[4]
+    for fn in (runner._learn, runner._evaluate):
+        text = fn.lower(runner.init(), jax.numpy.int32(1)).compile().as_text()  # cached once run
+        assert "scatter(" not in text
+        assert " while(" not in text[text.index("\nENTRY"):]
+        assert "xla_cpu_small_call" in text
 
 
 def test_experiment_k_of_a_batch_equals_a_batch_of_one_started_at_k(runners, four_lanes):

@@ -1,0 +1,52 @@
+"""Whole while loops compiled as single functions on CPU (XLA's small-while-loop hoisting).
+
+XLA:CPU's thunk runtime launches every fused kernel of a loop body separately, and a diagram
+cycle is a few hundred small kernels over 100-lane arrays: the launches, not the arithmetic,
+set the cost of a cycle. XLA compiles a ``while`` loop whose cost analysis accesses fewer than
+``xla_cpu_small_while_loop_byte_threshold`` bytes (1 kB by default) into one function instead,
+as the CPU runtime before the thunk runtime did for every program. hrljax raises the threshold
+before the CPU backend starts, so that each run's loop (the cycles, the env's sub-steps, the
+fits inside) becomes one function: the same numbers bit for bit, 1.5x the throughput of the
+diagram in evaluation (``scripts/bench.py``).
+
+A loop that contains an op this path cannot compile (a ``scatter``, a custom call) stays on the
+thunk runtime. hrljax therefore writes its datasets and baseline tables with a loop of
+in-place row updates instead of a scatter when hoisting is on (:mod:`hrljax.rows`).
+
+The option is set only when it can take effect and the user has not set it: before the first
+JAX computation, with no ``xla_backend_extra_options`` in ``XLA_FLAGS``, and unless
+``HRLJAX_XLA_FLAGS=0``.
+"""
+from __future__ import annotations
+
+import os
+import re
+
+OPTION = "xla_cpu_small_while_loop_byte_threshold"
+THRESHOLD = 10**15  # every loop hrljax builds: the flat agents' datasets are ~1 GB per 100 lanes
+
+
+def _threshold(flags: str):
+    m = re.search(OPTION + r"=(\d+)", flags)
+    return int(m.group(1)) if m else None
+
+
+def configure() -> bool:
+    """Add the option to ``XLA_FLAGS`` if it can still take effect; returns whether loops are hoisted."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _threshold(flags) is not None:  # the user's own setting
+        return _threshold(flags) >= THRESHOLD
+    if os.environ.get("HRLJAX_XLA_FLAGS", "1") == "0" or "xla_backend_extra_options" in flags:
+        return False
+    try:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():
+            return False
+    except Exception:  # noqa: BLE001 - private API: without it, do not touch the flags
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={OPTION}={THRESHOLD}".strip()
+    return True
+
+
+HOISTED_LOOPS = configure()

@@ -1,0 +1,92 @@
+"""Row writes into fixed-capacity buffers: ``buf[i] = row``, ``table[idx] += values`` and
+``buf[i_k, j_k, ...] = values_k``.
+
+All drop a write whose index is out of range (negative ones included), like
+``x.at[...].set(..., mode="drop")`` / ``.add``, and give the same bits. Which ops they lower to depends
+on :data:`hrljax._xla_flags.HOISTED_LOOPS`:
+
+* hoisting on: a loop of in-place ``dynamic_update_slice`` row updates, lane after lane under
+  ``vmap`` (a ``custom_vmap`` rule), never a ``scatter``. XLA:CPU compiles a loop with no
+  scatter in it into one function, where these loops are a few machine instructions per row;
+* hoisting off: a ``scatter``, the right op for the thunk runtime, where every loop trip would
+  launch its own kernels.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from hrljax._xla_flags import HOISTED_LOOPS
+
+
+def _update(table, index: tuple, value, add: bool):
+    """``table[index]`` set to (or incremented by) ``value``, where ``index`` picks one row of the
+    leading axes; unchanged if any index is out of range."""
+    ok = jnp.ones((), bool)
+    start = []
+    for j, n in zip(index, table.shape):
+        ok = ok & (j >= 0) & (j < n)
+        start.append(jnp.clip(j, 0, n - 1))
+    start = tuple(start) + (0,) * (table.ndim - len(index))
+    size = (1,) * len(index) + table.shape[len(index):]
+    old = jax.lax.dynamic_slice(table, start, size)
+    value = jnp.reshape(value, size).astype(table.dtype)
+    return jax.lax.dynamic_update_slice(table, jnp.where(ok, old + value if add else value, old), start)
+
+
+def _batched(axis_size, in_batched, args):
+    return [x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)) for x, b in zip(args, in_batched)]
+
+
+@jax.custom_batching.custom_vmap
+def _set_row_loop(buf, i, row):
+    return _update(buf, (i,), row, add=False)
+
+
+@_set_row_loop.def_vmap
+def _set_row_lanes(axis_size, in_batched, buf, i, row):
+    buf, i, row = _batched(axis_size, in_batched, (buf, i, row))
+    out = jax.lax.fori_loop(0, axis_size, lambda b, t: _update(t, (b, i[b]), row[b], add=False), buf)
+    return out, True
+
+
+@jax.custom_batching.custom_vmap
+def _add_rows_loop(table, idx, values):
+    return jax.lax.fori_loop(0, idx.shape[0], lambda k, t: _update(t, (idx[k],), values[k], add=True), table)
+
+
+@_add_rows_loop.def_vmap
+def _add_rows_lanes(axis_size, in_batched, table, idx, values):
+    table, idx, values = _batched(axis_size, in_batched, (table, idx, values))
+
+    def lane(b, t):
+        return jax.lax.fori_loop(0, idx.shape[1], lambda k, t: _update(t, (b, idx[b, k]), values[b, k], add=True), t)
+
+    return jax.lax.fori_loop(0, axis_size, lane, table), True
+
+
+def set_row(buf: jax.Array, i, row: jax.Array) -> jax.Array:
+    """``buf`` with ``buf[i] = row``, unchanged if ``i`` is outside ``[0, len(buf))``."""
+    i = jnp.asarray(i, jnp.int32)
+    if HOISTED_LOOPS:
+        return _set_row_loop(buf, i, jnp.asarray(row, buf.dtype))
+    return buf.at[i].set(row, mode="drop")
+
+
+def add_rows(table: jax.Array, idx: jax.Array, values: jax.Array) -> jax.Array:
+    """``table`` with ``table[idx[k]] += values[k]`` for every ``k`` in order; out-of-range ``idx`` dropped."""
+    idx = jnp.asarray(idx, jnp.int32)
+    if HOISTED_LOOPS:
+        return _add_rows_loop(table, idx, jnp.asarray(values, table.dtype))
+    return table.at[idx].add(values, mode="drop")
+
+
+def set_rows(buf: jax.Array, index: tuple, values: jax.Array) -> jax.Array:
+    """``buf`` with ``buf[index[0][k], index[1][k], ...] = values[k]`` for every ``k``; a write
+    with an index out of range is dropped. ``index``: int arrays ``[n]`` (or scalars)."""
+    n = values.shape[0]
+    index = tuple(jnp.broadcast_to(jnp.asarray(i, jnp.int32), (n,)) for i in index)
+    if HOISTED_LOOPS:
+        values = jnp.asarray(values, buf.dtype)
+        return jax.lax.fori_loop(0, n, lambda k, b: _update(b, tuple(i[k] for i in index), values[k], add=False), buf)
+    return buf.at[index].set(values, mode="drop")
