@@ -6,12 +6,15 @@ set the cost of a cycle. XLA compiles a ``while`` loop whose cost analysis acces
 ``xla_cpu_small_while_loop_byte_threshold`` bytes (1 kB by default) into one function instead,
 as the CPU runtime before the thunk runtime did for every program. hrljax raises the threshold
 before the CPU backend starts, so that each run's loop (the cycles, the env's sub-steps, the
-fits inside) becomes one function: the same numbers bit for bit, 1.5x the throughput of the
-diagram in evaluation (``scripts/bench.py``).
+fits inside) becomes one function: about 1.5x the throughput (``scripts/bench.py``). Results
+are reproducible either way; some fits (REPS, RWR, H-GPOMDP's) round differently in the last
+bit than on the thunk runtime.
 
-A loop that contains an op this path cannot compile (a ``scatter``, a custom call) stays on the
-thunk runtime. hrljax therefore writes its datasets and baseline tables with a loop of
-in-place row updates instead of a scatter when hoisting is on (:mod:`hrljax.rows`).
+A loop that contains an op this path cannot compile stays on the thunk runtime: a ``scatter``,
+a custom call, or a YNNPACK fusion (XLA:CPU hands reductions over 256 or more elements to that
+library). hrljax therefore writes its datasets and baseline tables with loops of in-place row
+updates instead of scatters when hoisting is on (:mod:`hrljax.rows`), and compiles its runs
+without YNNPACK fusions (:func:`compile_options`).
 
 The option is set only when it can take effect and the user has not set it: before the first
 JAX computation, with no ``xla_backend_extra_options`` in ``XLA_FLAGS``, and unless
@@ -19,6 +22,7 @@ JAX computation, with no ``xla_backend_extra_options`` in ``XLA_FLAGS``, and unl
 """
 from __future__ import annotations
 
+import functools
 import os
 import re
 
@@ -50,3 +54,26 @@ def configure() -> bool:
 
 
 HOISTED_LOOPS = configure()
+
+
+NO_YNN_FUSIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+@functools.lru_cache(maxsize=None)
+def _known(option: str, value) -> bool:
+    import jax
+
+    try:
+        jax.jit(lambda x: x + 1, compiler_options={option: value}).lower(1.0).compile()
+        return True
+    except Exception:  # noqa: BLE001 - an XLA without this option
+        return False
+
+
+def compile_options() -> dict:
+    """The XLA options hrljax compiles its runs with: no YNNPACK fusions when loops are hoisted
+    (else a flat agent's fit, reducing over 300 parameters, keeps its run on the thunk
+    runtime); nothing when hoisting is off or this XLA does not know the option."""
+    if not HOISTED_LOOPS:
+        return {}
+    return {k: v for k, v in NO_YNN_FUSIONS.items() if _known(k, v)}

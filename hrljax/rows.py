@@ -5,9 +5,10 @@ All drop a write whose index is out of range (negative ones included), like
 ``x.at[...].set(..., mode="drop")`` / ``.add``, and give the same bits. Which ops they lower to depends
 on :data:`hrljax._xla_flags.HOISTED_LOOPS`:
 
-* hoisting on: a loop of in-place ``dynamic_update_slice`` row updates, lane after lane under
-  ``vmap`` (a ``custom_vmap`` rule), never a ``scatter``. XLA:CPU compiles a loop with no
-  scatter in it into one function, where these loops are a few machine instructions per row;
+* hoisting on: a loop of in-place ``dynamic_update_slice`` row updates, never a ``scatter``
+  (:func:`set_row` under ``vmap`` too: a ``custom_vmap`` rule loops over the lanes). XLA:CPU
+  compiles a loop with no scatter in it into one function, where these loops cost a few machine
+  instructions per row;
 * hoisting off: a ``scatter``, the right op for the thunk runtime, where every loop trip would
   launch its own kernels.
 """
@@ -50,19 +51,9 @@ def _set_row_lanes(axis_size, in_batched, buf, i, row):
     return out, True
 
 
-@jax.custom_batching.custom_vmap
 def _add_rows_loop(table, idx, values):
+    # no custom_vmap rule: fits run one lane at a time, and this stays differentiable
     return jax.lax.fori_loop(0, idx.shape[0], lambda k, t: _update(t, (idx[k],), values[k], add=True), table)
-
-
-@_add_rows_loop.def_vmap
-def _add_rows_lanes(axis_size, in_batched, table, idx, values):
-    table, idx, values = _batched(axis_size, in_batched, (table, idx, values))
-
-    def lane(b, t):
-        return jax.lax.fori_loop(0, idx.shape[1], lambda k, t: _update(t, (b, idx[b, k]), values[b, k], add=True), t)
-
-    return jax.lax.fori_loop(0, axis_size, lane, table), True
 
 
 def set_row(buf: jax.Array, i, row: jax.Array) -> jax.Array:

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from hrljax._xla_flags import compile_options
 from hrljax.blocks.base import mask_inactive, restore_data, select_tree, strip_data
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
@@ -380,8 +381,9 @@ class Runner:
         self.first_experiment = first_experiment
         self.record = record
         self._init = jax.jit(jax.vmap(compiled.init))
-        self._learn = jax.jit(make_run(compiled, learn=True, record=record))
-        self._evaluate = jax.jit(make_run(compiled, learn=False, record=record))
+        options = compile_options()
+        self._learn = jax.jit(make_run(compiled, learn=True, record=record), compiler_options=options)
+        self._evaluate = jax.jit(make_run(compiled, learn=False, record=record), compiler_options=options)
         self.compile_s = 0.0
 
     def init(self) -> LaneState:

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hrljax._xla_flags import compile_options
 from hrljax.blocks.base import select_tree
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
@@ -198,7 +199,7 @@ class ScheduleRunner:
         self.compiled, self.plan, self.n_experiments, self.record = compiled, plan, n_experiments, record
         self.sizes = tuple(sorted({int(s) for s in shrink_sizes if 0 < int(s) < n_experiments}, reverse=True))
         self.grace_cycles = int(grace_cycles)
-        self._advance = jax.jit(make_advance(compiled, plan, record))
+        self._advance = jax.jit(make_advance(compiled, plan, record), compiler_options=compile_options())
         self._programs: dict = {}
         self._gather = jax.jit(lambda tree, idx: jax.tree_util.tree_map(lambda x: x[idx], tree))
         self._scatter = jax.jit(lambda full, part, idx: jax.tree_util.tree_map(

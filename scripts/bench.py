@@ -17,6 +17,10 @@ steps actually executed (finished lanes excluded) per second: ``lane_steps_per_s
 round (noise only ever slows a run down) and ``mean_lane_steps_per_s`` over all rounds; the
 ratios use the best rounds. ``efficiency`` is the share of lane-cycles in which a lane was still
 running: a lock-step run lasts as long as its slowest experiment.
+
+All cases are compiled in this one process, under the XLA options ``import hrljax`` sets
+(:mod:`hrljax._xla_flags`: each while loop compiled into one function); ``HRLJAX_XLA_FLAGS=0``
+times them all on XLA's default thunk runtime instead. The JSON records which it was.
 """
 from __future__ import annotations
 
@@ -33,7 +37,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import hrljax  # noqa: E402,F401
+import hrljax  # noqa: E402
 from hrljax import Runner, compile_diagram  # noqa: E402
 from hrljax.experiments import experiment  # noqa: E402
 
@@ -63,7 +67,8 @@ def fused_case(n_experiments: int, n_episodes: int):
     from bench_fused import make_fused_eval
 
     t0 = time.perf_counter()
-    compiled = jax.jit(make_fused_eval(n_experiments, n_episodes)).lower(jnp.int32(0)).compile()
+    options = hrljax._xla_flags.compile_options()  # the same XLA options as the compiled diagram's
+    compiled = jax.jit(make_fused_eval(n_experiments, n_episodes), compiler_options=options).lower(jnp.int32(0)).compile()
     compile_s = time.perf_counter() - t0
 
     def run(seed: int):
@@ -126,10 +131,11 @@ def main(argv=None) -> int:
             ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]
     for k, v in ratios.items():
         print(f"{k:26s} {v:.2f}")
+    print(f"XLA loops hoisted into single functions: {hrljax._xla_flags.HOISTED_LOOPS}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"cases": results, "ratios": ratios, "experiments": args.experiments,
-                       "episodes": args.episodes}, f, indent=2)
+                       "episodes": args.episodes, "xla_hoisted_loops": hrljax._xla_flags.HOISTED_LOOPS}, f, indent=2)
     return 0
 
 

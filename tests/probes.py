@@ -82,3 +82,12 @@ def one_lane_cycle(compiled, learn: bool):
         return lane
 
     return jax.jit(cycle)
+
+
+def assert_one_function(jitted, *args) -> None:
+    """With XLA's loop hoisting on (hrljax._xla_flags), ``jitted``'s while loops are compiled into
+    single functions: no scatter or YNNPACK fusion in the program, no while left at its top level."""
+    text = jitted.lower(*args).compile().as_text()  # cached once the program has run
+    assert "scatter(" not in text and "__ynn_fusion" not in text
+    assert " while(" not in text[text.index("\nENTRY"):]
+    assert "xla_cpu_small_call" in text

@@ -52,6 +52,10 @@ def test_add_rows_accumulates_duplicates_in_order_like_scatter_add():
     for fn in (add_rows, _add_rows_loop):
         assert np.array_equal(jax.jit(fn)(table[0], idx[0], values[0]), want[0])
         assert np.array_equal(jax.jit(jax.vmap(fn))(table, idx, values), want)
+    # linear in the table and the values: reverse-mode autodiff goes through it
+    grad = jax.grad(lambda v: jnp.sum(add_rows(table[0], idx[0], v) ** 2))(values[0])
+    ok = (idx[0] < table.shape[1])[:, None]
+    np.testing.assert_allclose(grad, jnp.where(ok, 2 * want[0][jnp.clip(idx[0], 0, 5)], 0.0), rtol=1e-6)
 
 
 def test_set_rows_writes_multi_index_rows_and_drops_out_of_range_ones():
@@ -91,3 +95,17 @@ def test_importing_hrljax_sets_the_flag_before_the_backend_starts(opt_out):
     assert hoisted == str(not opt_out)
     assert (_xla_flags.OPTION in flags) == (not opt_out)
     assert hrljax.__version__
+
+
+def test_compile_options_drop_ynnpack_fusions_only_when_loops_are_hoisted(monkeypatch):
+    assert _xla_flags._known("xla_cpu_experimental_ynn_fusion_type", "")
+    assert not _xla_flags._known("xla_cpu_no_such_option", "")
+    monkeypatch.setattr(_xla_flags, "HOISTED_LOOPS", True)
+    assert _xla_flags.compile_options() == _xla_flags.NO_YNN_FUSIONS
+    monkeypatch.setattr(_xla_flags, "HOISTED_LOOPS", False)
+    assert _xla_flags.compile_options() == {}
+    # a reduction over 300 values: a YNNPACK fusion by default, which a hoisted loop cannot hold
+    f = lambda x: jax.lax.fori_loop(0, 3, lambda k, y: y + jnp.sum(y, axis=0)[None, :] * 1e-9, x)  # noqa: E731
+    x = jnp.ones((20, 300))
+    text = jax.jit(f, compiler_options=_xla_flags.NO_YNN_FUSIONS).lower(x).compile().as_text()
+    assert "__ynn_fusion" not in text

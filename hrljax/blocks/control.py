@@ -28,8 +28,8 @@ from jax.flatten_util import ravel_pytree
 
 from hrljax.blocks.base import Block, FitPhase, SparsePhase, flat_inputs, input_size
 from hrljax.errors import ControlBlockError
-from hrljax.rows import set_row
 from hrljax.learners.base import Dataset, EpisodeTable, Learner, StepBuffer
+from hrljax.rows import set_row
 
 
 class ControlCore(NamedTuple):
@@ -61,8 +61,9 @@ class ControlState(NamedTuple):
 def _pack_step(s, a, r, s_next, absorbing, last) -> jax.Array:
     """One step-buffer row ``[s, a, r, s', absorbing, last]`` as a float32 vector.
 
-    The dataset is stored packed, one row per transition, so that recording it is one scatter
-    per cycle instead of one per field (measured: 2.4 -> 0.8 us for 100 experiments); the fit
+    The dataset is stored packed, one row per transition, so that recording it is one row write
+    per cycle (:func:`hrljax.rows.set_row`) instead of one per field (measured with scatters:
+    2.4 -> 0.8 us for 100 experiments); the fit
     reads it through :func:`_unpack_steps` (exact: actions and flags are small integers).
     """
     f32 = lambda x: jnp.ravel(x).astype(jnp.float32)

@@ -16,6 +16,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from hrljax import _xla_flags
 from hrljax.checkpoint import write_npz
 from hrljax.experiments.presets import PRESETS
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
@@ -112,6 +113,7 @@ def save_results(res, exp, args, target: str) -> None:
             "wall_s": round(res.wall_s, 3), "compile_s": round(res.compile_s, 3),
             "lane_steps": int(res.lane_steps),
             "lane_steps_per_s": round(res.lane_steps / max(res.wall_s - res.compile_s, 1e-9), 1),
+            "xla_hoisted_loops": _xla_flags.HOISTED_LOOPS,
             "J_mean": [float(x) for x in res.J[finite].mean(axis=0)] if finite.any() else [],
             "L_mean": [float(x) for x in res.L[finite].mean(axis=0)] if finite.any() else [],
             "diverged": [int(i) + args.first_experiment for i in np.flatnonzero(~finite)],

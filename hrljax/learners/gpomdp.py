@@ -156,7 +156,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
     [P]``, the episode bookkeeping (step index t, episode index, episode starts) and the
     discounted rewards -- is computed inside two ``fori_loop`` passes over ``ceil(n_steps /
     chunk)`` chunks, continuing from the previous chunk's last row (the score prefix psi, t and
-    the episode count ride in the loop carry): pass 1 scatter-adds the baseline sums into the
+    the episode count ride in the loop carry): pass 1 adds the baseline sums into the
     ``[T, P]`` tables (and, with ``aliasing``, each episode's full score) and counts the complete
     episodes, pass 2 accumulates the gradient. A fit over a ``n_episodes_per_fit * horizon``
     buffer (200 000 rows for the thesis's flat GPOMDP) thus costs what its valid rows cost, never
@@ -226,7 +226,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         psi, take, last, t, ep, rho, run = chunk_rows(k, run)
         tt = jnp.where(take & (t < T), t, T)
         psi2 = jnp.square(psi)
-        # scatter-adds into the carried tables (in place; index T or E = dropped): O(B P) a chunk
+        # adds into the carried tables (in place, hrljax.rows; index T or E = dropped): O(B P) a chunk
         num = add_rows(num, tt, rho[:, None] * psi2)
         den = add_rows(den, tt, psi2)
         if aliasing:

@@ -10,6 +10,7 @@ import pytest
 
 from hrljax import Runner, _xla_flags, compile_diagram
 from hrljax.experiments import experiment
+from tests.probes import assert_one_function
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -70,10 +71,7 @@ def test_the_whole_learning_run_compiles_to_one_function(runners):
         pytest.skip("XLA loop hoisting is off in this process")
     runner = runners[4]
     for fn in (runner._learn, runner._evaluate):
-        text = fn.lower(runner.init(), jax.numpy.int32(1)).compile().as_text()  # cached once run
-        assert "scatter(" not in text
-        assert " while(" not in text[text.index("\nENTRY"):]
-        assert "xla_cpu_small_call" in text
+        assert_one_function(fn, runner.init(), jax.numpy.int32(1))
 
 
 def test_experiment_k_of_a_batch_equals_a_batch_of_one_started_at_k(runners, four_lanes):
@@ -119,6 +117,7 @@ def test_cli_writes_metrics_summary_and_figures(tmp_path):
         assert key in s
     assert s["experiments"] == 2 and s["seed"] == 5 and len(s["J_mean"]) == 2
     assert s["lane_steps"] > 0
+    assert s["xla_hoisted_loops"] == _xla_flags.HOISTED_LOOPS  # same environment as this process
     assert (d / "J.png").stat().st_size > 1000 and (d / "L.png").stat().st_size > 1000
     assert (d / "diagram.png").stat().st_size > 1000
     np.testing.assert_allclose(s["J_mean"], m["J"].mean(0), rtol=1e-5)
