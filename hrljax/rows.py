@@ -1,9 +1,9 @@
 """Row writes into fixed-capacity buffers: ``buf[i] = row``, ``table[idx] += values`` and
 ``buf[i_k, j_k, ...] = values_k``.
 
-All drop a write whose index is out of range (negative ones included), like
-``x.at[...].set(..., mode="drop")`` / ``.add``, and give the same bits. Which ops they lower to depends
-on :data:`hrljax._xla_flags.HOISTED_LOOPS`:
+All drop a write whose index is past the end, like ``x.at[...].set(..., mode="drop")`` /
+``.add``, and give the same bits (hrljax never passes negative indices, which ``.at`` would
+count from the end). Which ops they lower to depends on :data:`hrljax._xla_flags.HOISTED_LOOPS`:
 
 * hoisting on: a loop of in-place ``dynamic_update_slice`` row updates, never a ``scatter``
   (:func:`set_row` under ``vmap`` too: a ``custom_vmap`` rule loops over the lanes). XLA:CPU
@@ -57,7 +57,7 @@ def _add_rows_loop(table, idx, values):
 
 
 def set_row(buf: jax.Array, i, row: jax.Array) -> jax.Array:
-    """``buf`` with ``buf[i] = row``, unchanged if ``i`` is outside ``[0, len(buf))``."""
+    """``buf`` with ``buf[i] = row`` (``0 <= i``), unchanged if ``i >= len(buf)``."""
     i = jnp.asarray(i, jnp.int32)
     if HOISTED_LOOPS:
         return _set_row_loop(buf, i, jnp.asarray(row, buf.dtype))
@@ -65,7 +65,7 @@ def set_row(buf: jax.Array, i, row: jax.Array) -> jax.Array:
 
 
 def add_rows(table: jax.Array, idx: jax.Array, values: jax.Array) -> jax.Array:
-    """``table`` with ``table[idx[k]] += values[k]`` for every ``k`` in order; out-of-range ``idx`` dropped."""
+    """``table`` with ``table[idx[k]] += values[k]`` for every ``k`` in order; ``idx[k] >= len(table)`` dropped."""
     idx = jnp.asarray(idx, jnp.int32)
     if HOISTED_LOOPS:
         return _add_rows_loop(table, idx, jnp.asarray(values, table.dtype))
@@ -74,7 +74,8 @@ def add_rows(table: jax.Array, idx: jax.Array, values: jax.Array) -> jax.Array:
 
 def set_rows(buf: jax.Array, index: tuple, values: jax.Array) -> jax.Array:
     """``buf`` with ``buf[index[0][k], index[1][k], ...] = values[k]`` for every ``k``; a write
-    with an index out of range is dropped. ``index``: int arrays ``[n]`` (or scalars)."""
+    with an index past its axis's end is dropped. ``index``: non-negative int arrays ``[n]`` (or
+    scalars)."""
     n = values.shape[0]
     index = tuple(jnp.broadcast_to(jnp.asarray(i, jnp.int32), (n,)) for i in index)
     if HOISTED_LOOPS:

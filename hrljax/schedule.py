@@ -24,6 +24,7 @@ lanes; a different batch size may round a reduction differently (1 ulp), see the
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, NamedTuple, Optional, Sequence
 
 import jax
@@ -180,13 +181,21 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
     return advance
 
 
+def _spec(x, shape=None) -> jax.ShapeDtypeStruct:
+    """The abstract value of array ``x`` (with another ``shape``), as its program expects it."""
+    return jax.ShapeDtypeStruct(x.shape if shape is None else shape, x.dtype, weak_type=getattr(x, "weak_type", False))
+
+
 class ScheduleRunner:
     """Runs a :class:`Plan` for ``n_experiments`` experiments, each lane at its own pace.
 
     ``start(state)`` wraps freshly initialised (or checkpointed) lane states at a sync point;
     ``run_to(carry, point)`` runs every experiment through evaluation point ``point`` (shrinking
     the batch for long tails); ``results(carry)`` reads the curves. Compiled programs (one per
-    batch size) are kept and reused; ``compile_s`` adds up their compile times.
+    batch size) are kept and reused. ``compile(carry)`` compiles the full batch's program and
+    starts compiling the smaller batches' in a background thread, while the run goes on (a run
+    of hoisted loops keeps one core busy, the compiler takes the other); ``compile_s`` adds up
+    the seconds the run waited for a compiler.
     """
 
     def __init__(self, compiled: CompiledDiagram, plan: Plan, n_experiments: int,
@@ -201,6 +210,7 @@ class ScheduleRunner:
         self.grace_cycles = int(grace_cycles)
         self._advance = jax.jit(make_advance(compiled, plan, record), compiler_options=compile_options())
         self._programs: dict = {}
+        self._pending: dict = {}  # batch size -> Future of its compiled program
         self._gather = jax.jit(lambda tree, idx: jax.tree_util.tree_map(lambda x: x[idx], tree))
         self._scatter = jax.jit(lambda full, part, idx: jax.tree_util.tree_map(
             lambda f, p: f.at[idx].set(p, mode="drop"), full, part))
@@ -228,19 +238,32 @@ class ScheduleRunner:
         return Carry(lanes, traj)
 
     # -- running -------------------------------------------------------------------------------
+    def _lower_compile(self, carry):
+        i = jax.ShapeDtypeStruct((), jnp.int32)
+        return self._advance.lower(carry, i, i, i).compile()
+
     def _program(self, carry: Carry):
         size = int(carry.lanes.segment.shape[0])
         if size not in self._programs:
             t0 = time.perf_counter()
-            i = jnp.int32(0)
-            self._programs[size] = self._advance.lower(carry, i, i, i).compile()
+            pending = self._pending.pop(size, None)
+            self._programs[size] = pending.result() if pending is not None else self._lower_compile(carry)
             self.compile_s += time.perf_counter() - t0
         return self._programs[size]
 
     def compile(self, carry: Carry) -> float:
-        """Compile the full-batch program ahead of time; returns the seconds spent."""
+        """Compile the full-batch program (returns the seconds spent) and start compiling the
+        smaller batches' programs in the background."""
         before = self.compile_s
         self._program(carry)
+        todo = [n for n in self.sizes if n not in self._programs and n not in self._pending]
+        if todo:
+            pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrljax-compile")
+            for n in todo:
+                small = Carry(jax.tree_util.tree_map(lambda x: _spec(x, (n,) + x.shape[1:]), carry.lanes),
+                              jax.tree_util.tree_map(_spec, carry.traj))
+                self._pending[n] = pool.submit(self._lower_compile, small)
+            pool.shutdown(wait=False)
         return self.compile_s - before
 
     def _call(self, carry, stop, min_active, max_cycles) -> Carry:
