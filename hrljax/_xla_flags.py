@@ -7,8 +7,8 @@ set the cost of a cycle. XLA compiles a ``while`` loop whose cost analysis acces
 as the CPU runtime before the thunk runtime did for every program. hrljax raises the threshold
 before the CPU backend starts, so that each run's loop (the cycles, the env's sub-steps, the
 fits inside) becomes one function: about 1.5x the throughput (``scripts/bench.py``). Results
-are reproducible either way; some fits (REPS, RWR, H-GPOMDP's) round differently in the last
-bit than on the thunk runtime.
+are reproducible either way, but some fits round differently in the last bit than on the thunk
+runtime (in the thesis's chapter: all campaigns but H-PGPE and H-PI on the small domain).
 
 A loop that contains an op this path cannot compile stays on the thunk runtime: a ``scatter``,
 a custom call, or a YNNPACK fusion (XLA:CPU hands reductions over 256 or more elements to that
