@@ -68,7 +68,8 @@ def fused_case(n_experiments: int, n_episodes: int):
 
     t0 = time.perf_counter()
     options = hrljax._xla_flags.compile_options()  # the same XLA options as the compiled diagram's
-    compiled = jax.jit(make_fused_eval(n_experiments, n_episodes), compiler_options=options).lower(jnp.int32(0)).compile()
+    fused = jax.jit(make_fused_eval(n_experiments, n_episodes), compiler_options=options)
+    compiled = fused.lower(jnp.int32(0)).compile()
     compile_s = time.perf_counter() - t0
 
     def run(seed: int):

@@ -74,8 +74,12 @@ def test_shrinking_the_batch_changes_nothing(setup, lock_step):
         return call(carry, stop, min_active, max_cycles)
 
     sched._call = spy
-    carry = sched.run_to(sched.start(runner.init()), EPOCHS)
+    carry = sched.start(runner.init())
+    sched.compile(carry)
+    assert set(sched._programs) == {N} and set(sched._pending) == {2}  # compiling in the background
+    carry = sched.run_to(carry, EPOCHS)
     assert 2 in calls and set(sched._programs) == {N, 2}  # the tail ran in a batch of two
+    assert not sched._pending  # the background-compiled program was the one used
     Js, Ls = sched.curves(carry)
     np.testing.assert_allclose(Js, J, rtol=1e-6)
     np.testing.assert_allclose(Ls, L, rtol=1e-6)
