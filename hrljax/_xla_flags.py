@@ -38,8 +38,9 @@ def _threshold(flags: str):
 def configure() -> bool:
     """Add the option to ``XLA_FLAGS`` if it can still take effect; returns whether loops are hoisted."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if _threshold(flags) is not None:  # the user's own setting
-        return _threshold(flags) >= THRESHOLD
+    theirs = _threshold(flags)
+    if theirs is not None:  # the user's own setting
+        return theirs >= THRESHOLD
     if os.environ.get("HRLJAX_XLA_FLAGS", "1") == "0" or "xla_backend_extra_options" in flags:
         return False
     try:

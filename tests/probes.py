@@ -84,10 +84,16 @@ def one_lane_cycle(compiled, learn: bool):
     return jax.jit(cycle)
 
 
-def assert_one_function(jitted, *args) -> None:
-    """With XLA's loop hoisting on (hrljax._xla_flags), ``jitted``'s while loops are compiled into
-    single functions: no scatter or YNNPACK fusion in the program, no while left at its top level."""
+def assert_loops_as_configured(jitted, *args) -> None:
+    """``jitted``'s run loop is compiled as hrljax._xla_flags says: with hoisting on, into one
+    function (no scatter or YNNPACK fusion in the program, no while left at its top level); with
+    it off, the loop stays a top-level while on XLA's thunk runtime."""
+    from hrljax import _xla_flags
+
     text = jitted.lower(*args).compile().as_text()  # cached once the program has run
-    assert "scatter(" not in text and "__ynn_fusion" not in text
-    assert " while(" not in text[text.index("\nENTRY"):]
-    assert "xla_cpu_small_call" in text
+    top = text[text.index("\nENTRY"):]
+    if _xla_flags.HOISTED_LOOPS:
+        assert "scatter(" not in text and "__ynn_fusion" not in text
+        assert " while(" not in top and "xla_cpu_small_call" in text
+    else:
+        assert " while(" in top

@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import hrljax
 from hrljax import _xla_flags
 from hrljax.rows import _add_rows_loop, _set_row_loop, _update, add_rows, set_row, set_rows
 
@@ -94,7 +93,6 @@ def test_importing_hrljax_sets_the_flag_before_the_backend_starts(opt_out):
     hoisted, _, flags = out.stdout.strip().partition(" ")
     assert hoisted == str(not opt_out)
     assert (_xla_flags.OPTION in flags) == (not opt_out)
-    assert hrljax.__version__
 
 
 def test_compile_options_drop_ynnpack_fusions_only_when_loops_are_hoisted(monkeypatch):

@@ -4,11 +4,11 @@ import jax
 import numpy as np
 import pytest
 
-from hrljax import Runner, _xla_flags, compile_diagram
+from hrljax import Runner, compile_diagram
 from hrljax.experiments.flat import FLAT, flat, flat_features
 from hrljax.experiments.ship_steering import Experiment
 from hrljax.learners import GPOMDPState, PGPEState
-from tests.probes import assert_one_function
+from tests.probes import assert_loops_as_configured
 
 
 def test_thesis_settings():
@@ -58,8 +58,8 @@ def test_short_learn_and_evaluate(alg):
     s0 = r.init()
     s, m = r.learn(s0, e.learn_episodes)
     assert np.all(np.asarray(m.episodes) == 2) and np.all(np.asarray(m.lane_steps) > 0)
-    if _xla_flags.HOISTED_LOOPS:  # the fit reduces over 150 weights: no YNNPACK fusion either
-        assert_one_function(r._learn, s0, jax.numpy.int32(e.learn_episodes))
+    # the fit reduces over 150 weights: with hoisting on, no YNNPACK fusion either
+    assert_loops_as_configured(r._learn, s0, jax.numpy.int32(e.learn_episodes))
     core = s.blocks["agent"].core
     np.testing.assert_array_equal(core.n_fits, [1, 1])
     if alg == "gpomdp":

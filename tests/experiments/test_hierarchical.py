@@ -10,7 +10,7 @@ import pytest
 
 from hrljax import Runner, _xla_flags, compile_diagram
 from hrljax.experiments import experiment
-from tests.probes import assert_one_function
+from tests.probes import assert_loops_as_configured
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -65,13 +65,12 @@ def test_experiment_k_of_a_batch_equals_the_same_experiment_in_a_shifted_batch(r
 
 
 def test_the_whole_learning_run_compiles_to_one_function(runners):
-    """With XLA's loop hoisting on (hrljax._xla_flags), the run's while loop, fits included, is
-    one function: no scatter in it (hrljax.rows), no while left at the top level."""
-    if not _xla_flags.HOISTED_LOOPS:
-        pytest.skip("XLA loop hoisting is off in this process")
+    """With XLA's loop hoisting on (hrljax._xla_flags, the default), the run's while loop, fits
+    included, is one function: no scatter in it (hrljax.rows), no while left at the top level;
+    with HRLJAX_XLA_FLAGS=0 it stays a while loop on the thunk runtime."""
     runner = runners[4]
     for fn in (runner._learn, runner._evaluate):
-        assert_one_function(fn, runner.init(), jax.numpy.int32(1))
+        assert_loops_as_configured(fn, runner.init(), jax.numpy.int32(1))
 
 
 def test_experiment_k_of_a_batch_equals_a_batch_of_one_started_at_k(runners, four_lanes):
