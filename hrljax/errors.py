@@ -24,6 +24,7 @@ exception                  raised for
 ``ConfigError``            invalid static settings (env horizon, ...)
 ``ControlBlockError``      a control block with neither or both of ``n_episodes_per_fit`` /
                            ``n_steps_per_fit``, a non-positive one, a non-positive horizon
+``PrecisionError``         an unknown precision policy, or a 64-bit one while JAX's x64 mode is off
 =========================  ======================================================================
 """
 
@@ -74,3 +75,7 @@ class ConfigError(DiagramError):
 
 class ControlBlockError(ConfigError):
     """A control block was configured with invalid settings."""
+
+
+class PrecisionError(ConfigError):
+    """An unknown precision policy, or a 64-bit policy while JAX's x64 mode is off."""
