@@ -27,6 +27,7 @@ from hrljax.blocks.selector import is_index_spec
 from hrljax.diagram import Diagram
 from hrljax.envs.base import Environment
 from hrljax.errors import ActionShapeError, ConfigError, DiagramError, SelectorError, ShapeError
+from hrljax.precision import FLOAT32, Precision, PrecisionLike, cast_floats, get_precision, index_dtype, real_dtype, use, within
 
 
 class LaneState(NamedTuple):
@@ -60,6 +61,7 @@ class CompiledDiagram(NamedTuple):
     begin_run: Callable  # begin_run(lane) -> lane
     reset: Callable  # reset(lane) -> lane: env reset + every block's reset (spec §4.2)
     stages: Callable  # stages(learn: bool) -> list[Stage]: one cycle
+    precision: Precision = FLOAT32  # the dtypes every function above traces with (hrljax.precision)
 
 
 def lookup(diagram: Diagram, states: dict, name: str):
@@ -73,9 +75,9 @@ def _reward_alarm(diagram: Diagram, name: str, states: dict, skip=frozenset()):
     """Reward and alarm of ``name`` from its sources, ignoring sources in ``skip``."""
     reward_src = diagram.reward_source(name)
     if reward_src and reward_src not in skip:
-        reward = jnp.ravel(lookup(diagram, states, reward_src).output)[0].astype(jnp.float32)
+        reward = jnp.ravel(lookup(diagram, states, reward_src).output)[0].astype(real_dtype())
     else:
-        reward = jnp.zeros((), jnp.float32)
+        reward = jnp.zeros((), real_dtype())
     alarm_srcs = diagram.alarms.get(name, [])
     alarm = jnp.zeros((), bool)
     for src in alarm_srcs:
@@ -133,14 +135,38 @@ def _wrap_error(block_name: str, what: str, err: Exception) -> DiagramError:
 
 
 def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None,
-                    prune_evaluation: bool = True) -> CompiledDiagram:
+                    prune_evaluation: bool = True, precision: PrecisionLike = None) -> CompiledDiagram:
     """Check ``diagram`` against ``env`` and build its pure per-experiment functions.
 
     ``prune_evaluation``: evaluation cycles (``stages(False)``) skip the blocks outside
     :func:`evaluation_blocks` (same actions, alarms and metrics; less work).
+
+    ``precision``: ``"float32"`` (default), ``"float64"``, ``"mixed"`` or a
+    :class:`~hrljax.precision.Precision`: the dtypes of the env state, block outputs, learner
+    states, datasets and metrics. Every function of the result traces with them, in any thread.
+    A 64-bit policy needs ``jax.config.update("jax_enable_x64", True)`` first
+    (:class:`~hrljax.errors.PrecisionError` otherwise).
     """
+    p = get_precision(precision)
+    with use(p):
+        return _compile(diagram, env, env_params, prune_evaluation, p)
+
+
+def _wrap_stage(p: Precision, st: Stage) -> Stage:
+    """``st`` whose functions trace inside ``use(p)``."""
+    phase = st.phase
+    if isinstance(phase, FitPhase):
+        phase = phase._replace(due=within(p, phase.due), fit=within(p, phase.fit))
+    elif isinstance(phase, SparsePhase):
+        phase = SparsePhase(within(p, phase.which), within(p, phase.fn))
+    return st._replace(fn=None if st.fn is None else within(p, st.fn), phase=phase)
+
+
+def _compile(diagram: Diagram, env: Environment, env_params: Any, prune_evaluation: bool,
+             p: Precision) -> CompiledDiagram:
     if env_params is None:
         env_params = env.default_params
+    env_params = cast_floats(env_params, p.real)
     if not isinstance(env.horizon, int) or isinstance(env.horizon, bool) or env.horizon <= 0:
         raise ConfigError(f"environment {env.name!r}: horizon must be a positive integer, got {env.horizon!r}")
     order = tuple(diagram.order())
@@ -165,7 +191,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None,
             raise SelectorError(
                 f"selector {name!r}: its first input {srcs[0]!r} (the list index) has shape {tuple(spec0.shape)} and "
                 f"dtype {jnp.dtype(spec0.dtype).name}; it must be one integer or bool — connect an index first (a "
-                f"discretization_block, a constant_block(k), or a function block returning jnp.int32)")
+                f"discretization_block, a constant_block(k), or a function block returning an integer array)")
         try:
             spec = jax.eval_shape(blocks[name].init, key0, in_specs)
         except DiagramError:
@@ -225,7 +251,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None,
             states[name] = blocks[name].init(jax.random.fold_in(key, index[name]), in_specs)
         z = jnp.zeros((), bool)
         env_state = env.reset(key, env_params)[1]
-        lane = LaneState(states, env_state, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), z, z,
+        lane = LaneState(states, env_state, jnp.zeros((), index_dtype()), jnp.zeros((), real_dtype()), z, z,
                          jax.random.fold_in(key, len(order)), jnp.zeros((2,), jnp.uint32), z)
         return next_keys(lane)
 
@@ -240,7 +266,7 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None,
         states[REWARD] = states[REWARD]._replace(output=jnp.zeros_like(states[REWARD].output))
         states[LAST_ACTION] = states[LAST_ACTION]._replace(output=jnp.zeros_like(states[LAST_ACTION].output))
         z = jnp.zeros((), bool)
-        lane = lane._replace(env=env_state, t=jnp.zeros((), jnp.int32), reward=jnp.zeros((), jnp.float32),
+        lane = lane._replace(env=env_state, t=jnp.zeros_like(lane.t), reward=jnp.zeros_like(lane.reward),
                              absorbing=z, last=z)
         for name in order[len(PLACEHOLDER_KINDS):]:
             ctx = _ctx(diagram, name, states, lane, jnp.ones((), bool), cycle_keys(lane.keys, name, n_slots), False)
@@ -260,10 +286,10 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None,
         last = (t >= env.horizon) | absorbing
         states[STATE] = states[STATE]._replace(output=jnp.where(active, obs, states[STATE].output))
         states[REWARD] = states[REWARD]._replace(
-            output=jnp.where(active, jnp.reshape(r, (1,)).astype(jnp.float32), states[REWARD].output))
+            output=jnp.where(active, jnp.reshape(r, (1,)).astype(states[REWARD].output.dtype), states[REWARD].output))
         states[LAST_ACTION] = states[LAST_ACTION]._replace(
             output=jnp.where(active, action, states[LAST_ACTION].output))
-        new = lane._replace(env=env_state, t=t, reward=jnp.asarray(r, jnp.float32), absorbing=absorbing, last=last)
+        new = lane._replace(env=env_state, t=t, reward=jnp.asarray(r, lane.reward.dtype), absorbing=absorbing, last=last)
         masked = jax.tree_util.tree_map(lambda n, o: jnp.where(active, n, o),
                                         new._replace(blocks={}), lane._replace(blocks={}))
         return masked._replace(blocks=states)
@@ -332,7 +358,12 @@ def compile_diagram(diagram: Diagram, env: Environment, env_params: Any = None,
             result.append(Stage("lane", make_lane_stage(seg, False, j == n - 2)))
         return result
 
-    compiled = CompiledDiagram(diagram, env, env_params, order, sink, init, begin_run, reset, stages)
+    def stages_in_precision(learn: Optional[bool]) -> list:
+        return [_wrap_stage(p, st) for st in stages(learn)]
+
+    stages_in_precision.__doc__ = stages.__doc__
+    compiled = CompiledDiagram(diagram, env, env_params, order, sink, within(p, init), within(p, begin_run),
+                               within(p, reset), stages_in_precision, p)
     _check_abstractly(compiled)
     return compiled
 

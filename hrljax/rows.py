@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from hrljax._xla_flags import HOISTED_LOOPS
+from hrljax.precision import index_dtype
 
 
 def _update(table, index: tuple, value, add: bool):
@@ -58,7 +59,7 @@ def _add_rows_loop(table, idx, values):
 
 def set_row(buf: jax.Array, i, row: jax.Array) -> jax.Array:
     """``buf`` with ``buf[i] = row`` (``0 <= i``), unchanged if ``i >= len(buf)``."""
-    i = jnp.asarray(i, jnp.int32)
+    i = jnp.asarray(i, index_dtype())
     if HOISTED_LOOPS:
         return _set_row_loop(buf, i, jnp.asarray(row, buf.dtype))
     return buf.at[i].set(row, mode="drop")
@@ -66,7 +67,7 @@ def set_row(buf: jax.Array, i, row: jax.Array) -> jax.Array:
 
 def add_rows(table: jax.Array, idx: jax.Array, values: jax.Array) -> jax.Array:
     """``table`` with ``table[idx[k]] += values[k]`` for every ``k`` in order; ``idx[k] >= len(table)`` dropped."""
-    idx = jnp.asarray(idx, jnp.int32)
+    idx = jnp.asarray(idx, index_dtype())
     if HOISTED_LOOPS:
         return _add_rows_loop(table, idx, jnp.asarray(values, table.dtype))
     return table.at[idx].add(values, mode="drop")
@@ -77,7 +78,7 @@ def set_rows(buf: jax.Array, index: tuple, values: jax.Array) -> jax.Array:
     with an index past its axis's end is dropped. ``index``: non-negative int arrays ``[n]`` (or
     scalars)."""
     n = values.shape[0]
-    index = tuple(jnp.broadcast_to(jnp.asarray(i, jnp.int32), (n,)) for i in index)
+    index = tuple(jnp.broadcast_to(jnp.asarray(i, index_dtype()), (n,)) for i in index)
     if HOISTED_LOOPS:
         values = jnp.asarray(values, buf.dtype)
         return jax.lax.fori_loop(0, n, lambda k, b: _update(b, tuple(i[k] for i in index), values[k], add=False), buf)

@@ -21,6 +21,7 @@ from hrljax._xla_flags import compile_options
 from hrljax.blocks.base import mask_inactive, restore_data, select_tree, strip_data
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
+from hrljax.precision import compute_dtype, index_dtype, real_dtype, within
 from hrljax.rows import set_rows
 
 
@@ -126,7 +127,7 @@ def fit_due(lanes: LaneState, name: str, phase, row=None):
     if row is not None:
         one = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), bs)
         d = jax.eval_shape(lambda b: fit_row(row, b), one).shape[0]
-        fitted = (jnp.zeros((n, d), jnp.float32), jnp.zeros((n,), bool))
+        fitted = (jnp.zeros((n, d), compute_dtype()), jnp.zeros((n,), bool))
     if phase.batched:
         def fit_all(carry):
             bs, out = carry
@@ -165,7 +166,7 @@ def append_rows(history, count, fitted, index=()):
     """
     rows, hit = fitted
     at = jnp.where(hit, count, history.shape[-2])  # out of range -> dropped
-    history = set_rows(history, (jnp.arange(rows.shape[0]),) + tuple(index) + (at,), rows)
+    history = set_rows(history, (jnp.arange(rows.shape[0], dtype=index_dtype()),) + tuple(index) + (at,), rows)
     return history, count + hit.astype(count.dtype)
 
 
@@ -208,14 +209,14 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
     zero = _zero_data(lanes)
     one = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), small)
     lane_fn = lambda lane, i: strip_data(fn(restore_data(lane, zero), i))  # noqa: E731
-    changed = _written_leaves(lambda lane: lane_fn(lane, jnp.int32(0)), one)
+    changed = _written_leaves(lambda lane: lane_fn(lane, jnp.zeros((), index_dtype())), one)
     leaves, treedef = jax.tree_util.tree_flatten(small)
 
     def written(tree):
         return [x for x, c in zip(jax.tree_util.tree_leaves(tree), changed) if c]
 
     per_lane = sum(math.prod(x.shape[1:]) for x in written(small))
-    lane_index = jnp.arange(which.shape[0], dtype=jnp.int32)
+    lane_index = jnp.arange(which.shape[0], dtype=index_dtype())
 
     def every_lane(_):
         return written(jax.vmap(lambda lane, w, i: select_tree(w, lane_fn(lane, i), lane))(small, which, lane_index))
@@ -234,7 +235,7 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
     if per_lane > DENSE_MAX_ELEMENTS:
         out = jax.lax.cond(jnp.any(which), lane_by_lane, unchanged, None)
     else:  # one lane: visit it; more: all at once (computing every lane costs about two visits)
-        n = jnp.sum(which.astype(jnp.int32))
+        n = jnp.sum(which.astype(index_dtype()))
         out = jax.lax.switch(jnp.minimum(n, 2), (unchanged, lane_by_lane, every_lane), None)
     out = iter(out)
     merged = [next(out) if c else x for x, c in zip(leaves, changed)]
@@ -277,16 +278,20 @@ def cycle(stages, lanes: LaneState, active, rows: dict = None):
 
 
 def fit_row(fn, block_state) -> jax.Array:
-    """The recorded row ``fn(learner state)`` of a fitted block, flattened to float32."""
-    return jnp.ravel(fn(_learner_of(block_state))).astype(jnp.float32)
+    """The recorded row ``fn(learner state)`` of a fitted block, flattened, in the compute dtype."""
+    return jnp.ravel(fn(_learner_of(block_state))).astype(compute_dtype())
 
 
 def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recording()):
-    """``run(lanes, n_episodes) -> (lanes, RunMetrics)`` over a batch of lanes (not jitted)."""
+    """``run(lanes, n_episodes) -> (lanes, RunMetrics)`` over a batch of lanes (not jitted).
+
+    It traces in the compiled diagram's precision: returns, lengths and fit rows in its compute
+    dtype, trajectories in its real dtype, counters in its index dtype.
+    """
     stages = compiled.stages(learn)
     gamma = compiled.env.gamma
     rec_fit: dict = dict(record.fit_params) if learn else {}
-    exps = jnp.asarray(record.trajectory_experiments, jnp.int32)
+    exps = tuple(record.trajectory_experiments)
     n_rec, n_keep, every, n_points = (len(record.trajectory_experiments), record.trajectory_episodes,
                                       record.trajectory_every, record.trajectory_points)
 
@@ -297,26 +302,27 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
         """Write the current observation of the recorded experiments (episode ``episode``, step ``t``)."""
         if n_rec == 0:
             return traj
-        obs = lanes.blocks[STATE].output[exps]
-        k = episode[exps] - (n_episodes - n_keep)
-        j = t[exps] // every
-        ok = mask[exps] & (k >= 0) & (t[exps] % every == 0) & (j < n_points)
-        return set_rows(traj, (jnp.arange(n_rec), jnp.where(ok, k, n_keep), j), obs)
+        exps_ = jnp.asarray(exps, index_dtype())
+        obs = lanes.blocks[STATE].output[exps_]
+        k = episode[exps_] - (n_episodes - n_keep)
+        j = t[exps_] // every
+        ok = mask[exps_] & (k >= 0) & (t[exps_] % every == 0) & (j < n_points)
+        return set_rows(traj, (jnp.arange(n_rec, dtype=index_dtype()), jnp.where(ok, k, n_keep), j), obs)
 
     def run(lanes: LaneState, n_episodes):
-        n_episodes = jnp.asarray(n_episodes, jnp.int32)
+        n_episodes = jnp.asarray(n_episodes, index_dtype())
         n = lanes.t.shape[0]
         lanes = jax.vmap(compiled.begin_run)(lanes)
         lanes = jax.vmap(compiled.reset)(lanes)
-        zf, zi = jnp.zeros((n,), jnp.float32), jnp.zeros((n,), jnp.int32)
+        zf, zi = jnp.zeros((n,), compute_dtype()), jnp.zeros((n,), index_dtype())
         obs_dim = lanes.blocks[STATE].output.shape[-1]
-        traj = jnp.full((n_rec, n_keep, n_points, obs_dim), jnp.nan, jnp.float32)
+        traj = jnp.full((n_rec, n_keep, n_points, obs_dim), jnp.nan, real_dtype())
         traj = record_obs(traj, lanes, zi, zi, jnp.ones((n,), bool), n_episodes)
         fits = {}
         for name, fn in rec_fit.items():
             d = jax.eval_shape(lambda b: fit_row(fn, b), jax.tree_util.tree_map(lambda x: x[0],
                                lanes.blocks[name])).shape[0]
-            fits[name] = (jnp.full((n, record.max_fits, d), jnp.nan, jnp.float32), zi)
+            fits[name] = (jnp.full((n, record.max_fits, d), jnp.nan, compute_dtype()), zi)
         loop = _Loop(lanes, zi, zf, zf, zf, zf + 1.0, zi, zi, traj, fits)
 
         def cond(c):
@@ -328,27 +334,27 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
             fits = {k: append_rows(*c.fits[k], fitted[k]) for k in c.fits}
             ret = c.ret + jnp.where(active, c.disc * lanes.reward, 0.0)
             disc = jnp.where(active, c.disc * gamma, c.disc)
-            length = c.length + active.astype(jnp.int32)
+            length = c.length + active.astype(c.length.dtype)
             traj = record_obs(c.traj, lanes, c.done, length, active, n_episodes)
             ended = active & lanes.last
-            done = c.done + ended.astype(jnp.int32)
+            done = c.done + ended.astype(c.done.dtype)
             restart = ended & (done < n_episodes)
             lanes = reset_where(lanes, restart, start_episode)
             traj = record_obs(traj, lanes, done, jnp.zeros_like(length), restart, n_episodes)
             return _Loop(
                 lanes, done,
                 c.J_sum + jnp.where(ended, ret, 0.0),
-                c.L_sum + jnp.where(ended, length, 0).astype(jnp.float32),
+                c.L_sum + jnp.where(ended, length, 0).astype(c.L_sum.dtype),
                 jnp.where(ended, 0.0, ret), jnp.where(ended, 1.0, disc), jnp.where(ended, 0, length),
-                c.steps + active.astype(jnp.int32), traj, fits,
+                c.steps + active.astype(c.steps.dtype), traj, fits,
             )
 
         c = jax.lax.while_loop(cond, body, loop)
-        denom = jnp.maximum(c.done, 1).astype(jnp.float32)
+        denom = jnp.maximum(c.done, 1).astype(c.J_sum.dtype)
         fit_params = {name: values for name, (values, _) in c.fits.items()}
         return c.lanes, RunMetrics(c.J_sum / denom, c.L_sum / denom, c.steps, c.done, c.traj, fit_params)
 
-    return run
+    return within(compiled.precision, run)
 
 
 class Runner:
@@ -392,7 +398,7 @@ class Runner:
     def compile(self, state: LaneState) -> float:
         """Compile ``learn`` and ``evaluate`` ahead of time; returns (and adds up) the seconds spent."""
         t0 = time.perf_counter()
-        n = jnp.int32(1)
+        n = self._count(1)
         self._learn = self._learn.lower(state, n).compile()
         self._evaluate = self._evaluate.lower(state, n).compile()
         dt = time.perf_counter() - t0
@@ -400,7 +406,10 @@ class Runner:
         return dt
 
     def learn(self, state: LaneState, n_episodes: int):
-        return self._learn(state, jnp.int32(n_episodes))
+        return self._learn(state, self._count(n_episodes))
 
     def evaluate(self, state: LaneState, n_episodes: int):
-        return self._evaluate(state, jnp.int32(n_episodes))
+        return self._evaluate(state, self._count(n_episodes))
+
+    def _count(self, n: int) -> jax.Array:
+        return jnp.asarray(n, self.compiled.precision.index)

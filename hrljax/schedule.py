@@ -35,36 +35,37 @@ from hrljax._xla_flags import compile_options
 from hrljax.blocks.base import select_tree
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
+from hrljax.precision import index_dtype, within
 from hrljax.rows import set_rows
 from hrljax.run import Recording, append_rows, cycle, fit_row, reset_where
 
 SHRINK_SIZES = (16, 2)
 GRACE_CYCLES = 100_000
-_NEVER = np.iinfo(np.int32).max
+_NEVER = 2**31 - 1  # no cycle limit (the largest 32-bit count)
 
 
 class Lanes(NamedTuple):
     """Per-lane carry of a schedule run (every leaf has the batch as its leading axis)."""
 
     state: LaneState
-    experiment: jax.Array  # int32: the lane's experiment index within the full batch
-    segment: jax.Array  # int32: the segment being run
-    done: jax.Array  # int32: episodes completed in the segment
+    experiment: jax.Array  # index: the lane's experiment index within the full batch
+    segment: jax.Array  # index: the segment being run
+    done: jax.Array  # index: episodes completed in the segment
     starting: jax.Array  # bool: the segment has not started yet (begin_run + reset pending)
-    ret: jax.Array  # float32: discounted return of the current episode so far
-    disc: jax.Array  # float32: gamma^t
-    length: jax.Array  # int32: steps of the current episode
-    J_sum: jax.Array  # float32 [points]: sum over an evaluation's episodes of the return
-    L_sum: jax.Array  # float32 [points]: sum of their lengths
+    ret: jax.Array  # compute: discounted return of the current episode so far
+    disc: jax.Array  # compute: gamma^t
+    length: jax.Array  # index: steps of the current episode
+    J_sum: jax.Array  # compute [points]: sum over an evaluation's episodes of the return
+    L_sum: jax.Array  # compute [points]: sum of their lengths
     learn_bad: jax.Array  # bool: a learning episode's return was NaN/inf
-    steps: jax.Array  # int32: env steps executed in this chunk
-    fit_count: dict  # block -> int32: fits recorded in the current learning run
-    fit_hist: dict  # block -> float32 [epochs, max_fits, d], NaN-padded
+    steps: jax.Array  # index: env steps executed in this chunk
+    fit_count: dict  # block -> index: fits recorded in the current learning run
+    fit_hist: dict  # block -> compute [epochs, max_fits, d], NaN-padded
 
 
 class Carry(NamedTuple):
     lanes: Lanes
-    traj: jax.Array  # float32 [points recorded, experiments recorded, episodes, samples, obs]
+    traj: jax.Array  # real [points recorded, experiments recorded, episodes, samples, obs]
 
 
 class Plan(NamedTuple):
@@ -77,7 +78,8 @@ class Plan(NamedTuple):
 
 
 def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Recording()):
-    """``advance(carry, stop, min_active, max_cycles) -> carry`` (not jitted).
+    """``advance(carry, stop, min_active, max_cycles) -> carry`` (not jitted; it traces in the
+    compiled diagram's precision).
 
     Runs the lanes whose segment is below ``stop`` until none is, or until at most
     ``min_active`` are (and at least one cycle ran), or for ``max_cycles`` cycles.
@@ -87,11 +89,9 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
     rec_fit = dict(record.fit_params)
     n_rec, n_keep, every, n_samples = (len(record.trajectory_experiments), record.trajectory_episodes,
                                        record.trajectory_every, record.trajectory_points)
-    rec_exps = jnp.asarray(record.trajectory_experiments, jnp.int32)
-    point_slot = np.full(plan.epochs + 1, -1, np.int32)
+    point_slot = np.full(plan.epochs + 1, -1, dtype=int)
     for k, p in enumerate(plan.trajectory_points):
         point_slot[p] = k
-    point_slot = jnp.asarray(point_slot)
     n_points = plan.epochs + 1
 
     def episodes_of(segment):
@@ -120,21 +120,22 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
         """The current observation of the recorded experiments, in their evaluation points."""
         if n_rec == 0 or not plan.trajectory_points:
             return traj
+        rec_exps = jnp.asarray(record.trajectory_experiments, index_dtype())
         hit = lanes.experiment[None, :] == rec_exps[:, None]  # [recorded, lanes]
         pos = jnp.argmax(hit, axis=1)
         present = jnp.any(hit, axis=1)
         obs = lanes.state.blocks[STATE].output[pos]
         seg, ep, tt, m = segment[pos], episode[pos], t[pos], mask[pos]
-        slot = jnp.where(seg % 2 == 0, point_slot[seg // 2], -1)
+        slot = jnp.where(seg % 2 == 0, jnp.asarray(point_slot, index_dtype())[seg // 2], -1)
         k = ep - (plan.eval_episodes - n_keep)
         j = tt // every
         ok = present & m & (slot >= 0) & (k >= 0) & (tt % every == 0) & (j < n_samples)
         big = len(plan.trajectory_points)
-        return set_rows(traj, (jnp.where(ok, slot, big), jnp.arange(n_rec), k, j), obs)
+        return set_rows(traj, (jnp.where(ok, slot, big), jnp.arange(n_rec, dtype=index_dtype()), k, j), obs)
 
     def advance(carry: Carry, stop, min_active, max_cycles) -> Carry:
         lanes, traj = carry
-        stop = jnp.asarray(stop, jnp.int32)
+        stop = jnp.asarray(stop, index_dtype())
         first = lanes.starting & (lanes.segment < stop)
         lanes = start(lanes, first)
         traj = record_obs(traj, lanes, lanes.segment, lanes.done, jnp.zeros_like(lanes.length), first)
@@ -151,31 +152,31 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
             lanes = keep_fits(lanes, fitted)
             ret = lanes.ret + jnp.where(active, lanes.disc * state.reward, 0.0)
             disc = jnp.where(active, lanes.disc * gamma, lanes.disc)
-            length = lanes.length + active.astype(jnp.int32)
+            length = lanes.length + active.astype(lanes.length.dtype)
             lanes = lanes._replace(state=state)
             traj = record_obs(traj, lanes, lanes.segment, lanes.done, length, active)
             ended = active & state.last
             evaluating = lanes.segment % 2 == 0
             point = jax.nn.one_hot(lanes.segment // 2, n_points, dtype=bool) & (ended & evaluating)[:, None]
-            done = lanes.done + ended.astype(jnp.int32)
+            done = lanes.done + ended.astype(lanes.done.dtype)
             seg_end = ended & (done >= episodes_of(lanes.segment))
-            segment = lanes.segment + seg_end.astype(jnp.int32)
+            segment = lanes.segment + seg_end.astype(lanes.segment.dtype)
             done = jnp.where(seg_end, 0, done)
             lanes = lanes._replace(
                 segment=segment, done=done, starting=lanes.starting | seg_end,
                 ret=jnp.where(ended, 0.0, ret), disc=jnp.where(ended, 1.0, disc),
                 length=jnp.where(ended, 0, length),
                 J_sum=lanes.J_sum + jnp.where(point, ret[:, None], 0.0),
-                L_sum=lanes.L_sum + jnp.where(point, length[:, None].astype(jnp.float32), 0.0),
+                L_sum=lanes.L_sum + jnp.where(point, length[:, None].astype(lanes.L_sum.dtype), 0.0),
                 learn_bad=lanes.learn_bad | (ended & ~evaluating & ~jnp.isfinite(ret)),
-                steps=lanes.steps + active.astype(jnp.int32),
+                steps=lanes.steps + active.astype(lanes.steps.dtype),
             )
             again = ended & (segment < stop)
             lanes = start(lanes, again)
             traj = record_obs(traj, lanes, segment, done, jnp.zeros_like(length), again)
             return lanes, traj, n + 1
 
-        lanes, traj, _ = jax.lax.while_loop(cond, body, (lanes, traj, jnp.zeros((), jnp.int32)))
+        lanes, traj, _ = jax.lax.while_loop(cond, body, (lanes, traj, jnp.zeros((), index_dtype())))
         return Carry(lanes, traj)
 
     return advance
@@ -208,7 +209,8 @@ class ScheduleRunner:
         self.compiled, self.plan, self.n_experiments, self.record = compiled, plan, n_experiments, record
         self.sizes = tuple(sorted({int(s) for s in shrink_sizes if 0 < int(s) < n_experiments}, reverse=True))
         self.grace_cycles = int(grace_cycles)
-        self._advance = jax.jit(make_advance(compiled, plan, record), compiler_options=compile_options())
+        self._advance = jax.jit(within(compiled.precision, make_advance(compiled, plan, record)),
+                                compiler_options=compile_options())
         self._programs: dict = {}
         self._pending: dict = {}  # batch size -> Future of its compiled program
         self._gather = jax.jit(lambda tree, idx: jax.tree_util.tree_map(lambda x: x[idx], tree))
@@ -222,24 +224,25 @@ class ScheduleRunner:
         """The carry for lane states ``state`` about to start ``segment`` (a sync point)."""
         n = self.n_experiments
         p = self.plan.epochs + 1
-        zi, zf = jnp.zeros((n,), jnp.int32), jnp.zeros((n,), jnp.float32)
+        prec = self.compiled.precision
+        zi, zf = jnp.zeros((n,), prec.index), jnp.zeros((n,), prec.compute)
         one_lane = jax.tree_util.tree_map(lambda x: x[0], state.blocks)
         hist, count = {}, {}
         for name, fn in self.record.fit_params.items():
-            d = jax.eval_shape(lambda b: fit_row(fn, b), one_lane[name]).shape[0]
-            hist[name] = jnp.full((n, max(self.plan.epochs, 1), self.record.max_fits, d), jnp.nan, jnp.float32)
+            d = jax.eval_shape(within(prec, lambda b: fit_row(fn, b)), one_lane[name]).shape[0]
+            hist[name] = jnp.full((n, max(self.plan.epochs, 1), self.record.max_fits, d), jnp.nan, prec.compute)
             count[name] = zi
-        lanes = Lanes(state, jnp.arange(n, dtype=jnp.int32), zi + segment, zi, jnp.ones((n,), bool), zf, zf + 1.0,
-                      zi, jnp.zeros((n, p), jnp.float32), jnp.zeros((n, p), jnp.float32), jnp.zeros((n,), bool),
+        lanes = Lanes(state, jnp.arange(n, dtype=prec.index), zi + segment, zi, jnp.ones((n,), bool), zf, zf + 1.0,
+                      zi, jnp.zeros((n, p), prec.compute), jnp.zeros((n, p), prec.compute), jnp.zeros((n,), bool),
                       zi, count, hist)
         obs_dim = state.blocks[STATE].output.shape[-1]
         traj = jnp.full((len(self.plan.trajectory_points), len(self.record.trajectory_experiments),
-                         self.record.trajectory_episodes, self.record.trajectory_points, obs_dim), jnp.nan, jnp.float32)
+                         self.record.trajectory_episodes, self.record.trajectory_points, obs_dim), jnp.nan, prec.real)
         return Carry(lanes, traj)
 
     # -- running -------------------------------------------------------------------------------
     def _lower_compile(self, carry):
-        i = jax.ShapeDtypeStruct((), jnp.int32)
+        i = jax.ShapeDtypeStruct((), self.compiled.precision.index)
         return self._advance.lower(carry, i, i, i).compile()
 
     def _program(self, carry: Carry):
@@ -267,7 +270,8 @@ class ScheduleRunner:
         return self.compile_s - before
 
     def _call(self, carry, stop, min_active, max_cycles) -> Carry:
-        out = self._program(carry)(carry, jnp.int32(stop), jnp.int32(min_active), jnp.int32(max_cycles))
+        count = lambda v: jnp.asarray(v, self.compiled.precision.index)  # noqa: E731
+        out = self._program(carry)(carry, count(stop), count(min_active), count(max_cycles))
         if self.on_progress is not None:
             self.on_progress(int(np.min(np.asarray(out.lanes.segment))))
         return out
@@ -299,12 +303,13 @@ class ScheduleRunner:
         if len(active) > smaller:  # more than fit (only when grace_cycles is 0)
             return self._call(carry, stop, 0, _NEVER)
         size = int(carry.lanes.segment.shape[0])
-        idx = np.concatenate([active, np.full(smaller - len(active), active[0])]).astype(np.int32)
+        index = self.compiled.precision.index
+        idx = np.concatenate([active, np.full(smaller - len(active), active[0])]).astype(index)
         part = self._gather(carry.lanes, jnp.asarray(idx))
         pad = jnp.arange(smaller) >= len(active)
         part = part._replace(segment=jnp.where(pad, stop, part.segment))  # padding lanes never run
         small = self._run(Carry(part, carry.traj), stop, level + 1)
-        back = np.where(np.arange(smaller) < len(active), idx, size).astype(np.int32)  # padding -> dropped
+        back = np.where(np.arange(smaller) < len(active), idx, size).astype(index)  # padding -> dropped
         lanes = self._scatter(carry.lanes, small.lanes, jnp.asarray(back))
         return Carry(lanes, small.traj)
 

@@ -5,6 +5,8 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
 
 * ``graph-eval``  — the compiled diagram, evaluation runs (``Runner.evaluate``);
 * ``graph-learn`` — the compiled diagram, learning runs (``Runner.learn``, fits included);
+* ``graph-learn-f64`` / ``graph-learn-mixed`` — the same learning runs with the ``float64`` and
+  ``mixed`` precision policies (every other case is ``float32``);
 * ``fused-eval``  — ``scripts/bench_fused.py``: the same evaluation written by hand as one JAX
   function with no framework (the speed limit for this CPU);
 * ``reps-eval`` / ``reps-learn`` — flat REPS (the learner with the most expensive fit).
@@ -20,7 +22,9 @@ running: a lock-step run lasts as long as its slowest experiment.
 
 All cases are compiled in this one process, under the XLA options ``import hrljax`` sets
 (:mod:`hrljax._xla_flags`: each while loop compiled into one function); ``HRLJAX_XLA_FLAGS=0``
-times them all on XLA's default thunk runtime instead. The JSON records which it was.
+times them all on XLA's default thunk runtime instead. The JSON records which it was, and the
+``jax`` / ``jaxlib`` versions. When a 64-bit case is asked, JAX's x64 mode is switched on first,
+for every case (a float32 policy computes the same bits either way).
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
+import jaxlib  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -41,13 +46,14 @@ import hrljax  # noqa: E402
 from hrljax import Runner, compile_diagram  # noqa: E402
 from hrljax.experiments import experiment  # noqa: E402
 
-CASES = ("graph-eval", "graph-learn", "fused-eval", "reps-eval", "reps-learn")
+CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "graph-learn-mixed", "fused-eval", "reps-eval", "reps-learn")
+PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed"}  # every other case: float32
 
 
-def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int):
+def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int, precision: str = "float32"):
     """``(compile_s, run(seed) -> (seconds, lane steps [experiments]))`` for a compiled-diagram case."""
     exp = experiment(algorithm, "small")
-    runner = Runner(compile_diagram(exp.diagram, exp.env), n_experiments)
+    runner = Runner(compile_diagram(exp.diagram, exp.env, precision=precision), n_experiments)
     compile_s = runner.compile(runner.init())
     fn = runner.learn if learn else runner.evaluate
 
@@ -57,7 +63,7 @@ def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int)
         t0 = time.perf_counter()
         _, m = fn(state, n_episodes)
         jax.block_until_ready(m)
-        return time.perf_counter() - t0, np.asarray(m.lane_steps, np.int64)
+        return time.perf_counter() - t0, np.asarray(m.lane_steps).astype(int)
 
     return compile_s, run
 
@@ -75,7 +81,7 @@ def fused_case(n_experiments: int, n_episodes: int):
     def run(seed: int):
         t0 = time.perf_counter()
         out = jax.block_until_ready(compiled(jnp.int32(seed)))
-        return time.perf_counter() - t0, np.asarray(out[2]).astype(np.int64)
+        return time.perf_counter() - t0, np.asarray(out[2]).astype(int)
 
     return compile_s, run
 
@@ -97,13 +103,16 @@ def main(argv=None) -> int:
     if unknown:
         sys.stderr.write(f"bench.py: error: unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}\n")
         return 2
+    if any(c in PRECISION for c in cases):
+        jax.config.update("jax_enable_x64", True)
     runs = {}
     for case in cases:
         if case == "fused-eval":
             runs[case] = fused_case(args.experiments, args.episodes)
         else:
             algorithm = "h-pgpe" if case.startswith("graph-") else "reps"
-            runs[case] = graph_case(algorithm, case.endswith("-learn"), args.experiments, args.episodes)
+            runs[case] = graph_case(algorithm, "-learn" in case, args.experiments, args.episodes,
+                                    PRECISION.get(case, "float32"))
     stats = {c: {"run_s": 0.0, "lane_steps": 0, "best": 0.0, "lane_cycles": 0, "rounds": 0} for c in cases}
     seed = 0
     while seed < args.rounds or any(s["run_s"] < args.min_time for s in stats.values()):
@@ -121,13 +130,15 @@ def main(argv=None) -> int:
         s = stats[case]
         results[case] = {"lane_steps_per_s": s["best"], "mean_lane_steps_per_s": s["lane_steps"] / s["run_s"],
                          "compile_s": runs[case][0], "lane_steps": s["lane_steps"], "run_s": s["run_s"],
-                         "repetitions": s["rounds"], "efficiency": s["lane_steps"] / s["lane_cycles"]}
+                         "repetitions": s["rounds"], "efficiency": s["lane_steps"] / s["lane_cycles"],
+                         "precision": PRECISION.get(case, "float32")}
         r = results[case]
         print(f"{case:12s} {r['lane_steps_per_s']:>12,.0f} lane-steps/s (best; mean {r['mean_lane_steps_per_s']:>12,.0f})"
               f"   compile {r['compile_s']:6.2f} s   efficiency {r['efficiency']:.2f}   "
               f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s, {r['repetitions']} runs)", flush=True)
     ratios = {}
-    for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("reps-learn", "reps-eval")):
+    for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("graph-learn-f64", "graph-learn"),
+                 ("graph-learn-mixed", "graph-learn"), ("reps-learn", "reps-eval")):
         if a in results and b in results:
             ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]
     for k, v in ratios.items():
@@ -136,7 +147,9 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"cases": results, "ratios": ratios, "experiments": args.experiments,
-                       "episodes": args.episodes, "xla_hoisted_loops": hrljax._xla_flags.HOISTED_LOOPS}, f, indent=2)
+                       "episodes": args.episodes, "xla_hoisted_loops": hrljax._xla_flags.HOISTED_LOOPS,
+                       "x64": bool(jax.config.jax_enable_x64), "jax": jax.__version__,
+                       "jaxlib": jaxlib.__version__}, f, indent=2)
     return 0
 
 

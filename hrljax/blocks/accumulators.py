@@ -10,6 +10,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from hrljax.blocks.base import Block, first_element
+from hrljax.precision import real_dtype
 
 FORMULAS = ("discounted", "thesis")
 
@@ -23,8 +24,8 @@ class AccumulatorState(NamedTuple):
 
 def _init(key, input_specs):
     del key, input_specs
-    z = jnp.zeros((), jnp.float32)
-    return AccumulatorState(jnp.zeros((1,), jnp.float32), jnp.zeros((), bool), z, z + 1.0)
+    z = jnp.zeros((), real_dtype())
+    return AccumulatorState(jnp.zeros((1,), real_dtype()), jnp.zeros((), bool), z, z + 1.0)
 
 
 def _begin_run(state):
@@ -33,8 +34,8 @@ def _begin_run(state):
 
 def _reset(state, inputs, ctx):
     del inputs, ctx
-    z = jnp.zeros((), jnp.float32)
-    return state._replace(output=jnp.zeros((1,), jnp.float32), acc=z, df=z + 1.0)
+    z = jnp.zeros((), real_dtype())
+    return state._replace(output=jnp.zeros((1,), real_dtype()), acc=z, df=z + 1.0)
 
 
 def reward_accumulator(name: str, gamma: float, formula: str = "discounted") -> Block:

@@ -32,6 +32,8 @@ from typing import Any, Callable, NamedTuple, Optional, Sequence
 import jax
 import jax.numpy as jnp
 
+from hrljax.precision import real_dtype
+
 Array = jax.Array
 PyTree = Any
 Inputs = Sequence[Array]
@@ -226,10 +228,10 @@ def identity_begin_run(state: PyTree) -> PyTree:
 
 
 def flat_inputs(inputs: Inputs) -> Array:
-    """Concatenate the inputs into one 1-D float32 vector (spec §1)."""
+    """Concatenate the inputs into one 1-D vector of the real dtype (spec §1)."""
     if len(inputs) == 0:
-        return jnp.zeros((0,), jnp.float32)
-    return jnp.concatenate([jnp.ravel(x).astype(jnp.float32) for x in inputs])
+        return jnp.zeros((0,), real_dtype())
+    return jnp.concatenate([jnp.ravel(x).astype(real_dtype()) for x in inputs])
 
 
 def input_size(input_specs: Sequence[jax.ShapeDtypeStruct]) -> int:
@@ -243,5 +245,5 @@ def input_size(input_specs: Sequence[jax.ShapeDtypeStruct]) -> int:
 
 
 def first_element(x: Array) -> Array:
-    """First element of an output as a float32 scalar (how rewards are read, spec §1)."""
-    return jnp.ravel(x)[0].astype(jnp.float32)
+    """First element of an output as a scalar of the real dtype (how rewards are read, spec §1)."""
+    return jnp.ravel(x)[0].astype(real_dtype())

@@ -2,7 +2,7 @@
 
 All three are function blocks (:func:`hrljax.blocks.function.function_block`): ``reset``
 computes the output unconditionally, ``step`` only when accepted (any alarm or env last), the
-alarm output is always low. Outputs are float32 ``[1]``. The original's ``None`` inputs do not
+alarm output is always low. Outputs are ``[1]`` in the precision policy's real dtype. The original's ``None`` inputs do not
 exist here (every output is an array), so "skip ``None`` inputs" has no counterpart.
 """
 from __future__ import annotations
@@ -12,6 +12,7 @@ import jax.numpy as jnp
 from hrljax.blocks.base import Block
 from hrljax.blocks.function import function_block
 from hrljax.errors import ShapeError
+from hrljax.precision import real_dtype
 
 
 def _size(x) -> int:
@@ -31,12 +32,12 @@ def add_block(name: str) -> Block:
     """
 
     def add(*inputs):
-        acc = jnp.zeros((1,), jnp.float32)
+        acc = jnp.zeros((1,), real_dtype())
         for i, x in enumerate(inputs):
             if _size(x) != 1:
                 raise ShapeError(f"add block {name!r}: input {i} has shape {tuple(x.shape)}, but add works on "
                                  f"length-1 inputs only (spec §3.4); pick one component with a function block first")
-            acc = acc + jnp.reshape(x, (1,)).astype(jnp.float32)
+            acc = acc + jnp.reshape(x, (1,)).astype(real_dtype())
         return acc
 
     return function_block(name, add, params="add")
@@ -44,25 +45,25 @@ def add_block(name: str) -> Block:
 
 def sign_block(name: str) -> Block:
     """``output = -x_last``: minus the *last* input (spec §3.4; earlier inputs are ignored, as in
-    the original's loop that overwrites them); ``[0]`` with no inputs. Output float32 with the
+    the original's loop that overwrites them); ``[0]`` with no inputs. Output (real dtype) with the
     last input's shape flattened (length-1 inputs give ``[1]``)."""
 
     def sign(*inputs):
         if not inputs:
-            return jnp.zeros((1,), jnp.float32)
-        return -jnp.ravel(inputs[-1]).astype(jnp.float32)
+            return jnp.zeros((1,), real_dtype())
+        return -jnp.ravel(inputs[-1]).astype(real_dtype())
 
     return function_block(name, sign, params="minus")
 
 
 def squared_norm_block(name: str) -> Block:
     """``output = [0] + sum_i <x_i, x_i>``: the squared Euclidean norm of all inputs together
-    (spec §3.4), float32 ``[1]``."""
+    (spec §3.4), ``[1]``."""
 
     def squared_norm(*inputs):
-        acc = jnp.zeros((1,), jnp.float32)
+        acc = jnp.zeros((1,), real_dtype())
         for x in inputs:
-            x = jnp.ravel(x).astype(jnp.float32)
+            x = jnp.ravel(x).astype(real_dtype())
             acc = acc + jnp.dot(x, x)
         return acc
 

@@ -29,6 +29,7 @@ from jax.flatten_util import ravel_pytree
 from hrljax.blocks.base import Block, FitPhase, SparsePhase, flat_inputs, input_size
 from hrljax.errors import ControlBlockError
 from hrljax.learners.base import Dataset, EpisodeTable, Learner, StepBuffer
+from hrljax.precision import compute_dtype, index_dtype, real_dtype
 from hrljax.rows import set_row
 
 
@@ -55,19 +56,19 @@ class ControlState(NamedTuple):
     output: jax.Array
     alarm: jax.Array
     core: ControlCore
-    data: tuple  # (step rows [C, W], episode rows [E, 1 + info]) float32, packed: see _pack_step
+    data: tuple  # (step rows [C, W] real, episode rows [E, 1 + info] compute), packed: see _pack_step
 
 
 def _pack_step(s, a, r, s_next, absorbing, last) -> jax.Array:
-    """One step-buffer row ``[s, a, r, s', absorbing, last]`` as a float32 vector.
+    """One step-buffer row ``[s, a, r, s', absorbing, last]`` as a vector of the real dtype.
 
     The dataset is stored packed, one row per transition, so that recording it is one row write
     per cycle (:func:`hrljax.rows.set_row`) instead of one per field (measured with scatters:
     2.4 -> 0.8 us for 100 experiments); the fit
     reads it through :func:`_unpack_steps` (exact: actions and flags are small integers).
     """
-    f32 = lambda x: jnp.ravel(x).astype(jnp.float32)
-    return jnp.concatenate([f32(s), f32(a), f32(r), f32(s_next), f32(absorbing), f32(last)])
+    real = lambda x: jnp.ravel(x).astype(real_dtype())  # noqa: E731
+    return jnp.concatenate([real(s), real(a), real(r), real(s_next), real(absorbing), real(last)])
 
 
 def _unpack_steps(rows, ds: int, a_spec) -> StepBuffer:
@@ -101,14 +102,14 @@ def control_block(
     n_episodes_per_fit: Optional[int] = None,
     n_steps_per_fit: Optional[int] = None,
     termination: Optional[Callable[[jax.Array], jax.Array]] = None,
-    action_dtype=jnp.float32,
 ) -> Block:
     """A control block running ``learner`` with its own ``horizon`` and termination condition.
 
     Its dataset is a fixed-capacity buffer: ``n_steps_per_fit`` rows, or
     ``n_episodes_per_fit * horizon`` rows (none at all if the learner does not read steps), plus
     one row per own episode (discounted return with the learner's gamma and
-    ``learner.episode_info``).
+    ``learner.episode_info``). Step rows are stored in the precision policy's real dtype, the
+    episode rows (returns and episode infos) and the running return in its compute dtype.
     """
     _check_settings(name, horizon, n_episodes_per_fit, n_steps_per_fit, learner)
     by_steps = n_steps_per_fit is not None
@@ -119,31 +120,31 @@ def control_block(
     def init(key, input_specs):
         ds = input_size(input_specs)
         lstate = learner.init(key)
-        a_spec = jax.eval_shape(learner.act, lstate, jax.ShapeDtypeStruct((ds,), jnp.float32), key)
+        a_spec = jax.eval_shape(learner.act, lstate, jax.ShapeDtypeStruct((ds,), real_dtype()), key)
         info_spec = jax.eval_shape(learner.episode_info, lstate)
         a0 = jnp.zeros(a_spec.shape, a_spec.dtype)
-        z = jnp.zeros((ds,), jnp.float32)
+        z = jnp.zeros((ds,), real_dtype())
         width = _pack_step(z, a0, 0.0, z, False, False).shape[0]
         n_info = sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(info_spec))
-        steps = jnp.zeros((step_capacity, width), jnp.float32)
-        episodes = jnp.zeros((episode_capacity, 1 + n_info), jnp.float32)
-        i0, f0, b0 = jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), jnp.zeros((), bool)
-        core = ControlCore(lstate, jnp.zeros((ds,), jnp.float32), a0, i0, i0, i0, b0, f0, f0 + 1.0, b0, b0, b0, i0)
+        steps = jnp.zeros((step_capacity, width), real_dtype())
+        episodes = jnp.zeros((episode_capacity, 1 + n_info), compute_dtype())
+        i0, f0, b0 = jnp.zeros((), index_dtype()), jnp.zeros((), compute_dtype()), jnp.zeros((), bool)
+        core = ControlCore(lstate, z, a0, i0, i0, i0, b0, f0, f0 + 1.0, b0, b0, b0, i0)
         return ControlState(a0, b0, core, (steps, episodes))
 
     def begin_run(state):
         c = state.core
-        i0, b0 = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
+        i0, b0 = jnp.zeros_like(c.ep_step), jnp.zeros((), bool)
         core = c._replace(ep_step=i0, ep_count=i0, n_rows=i0, need_reset=b0, due=b0, recorded=b0, restart=b0,
-                          ep_return=jnp.zeros((), jnp.float32), ep_discount=jnp.ones((), jnp.float32))
+                          ep_return=jnp.zeros_like(c.ep_return), ep_discount=jnp.ones_like(c.ep_discount))
         return state._replace(output=jnp.zeros_like(state.output), alarm=b0, core=core)
 
     def _start_episode(core, s, keys):
         lstate = learner.episode_start(core.learner, keys[1])
         a = learner.act(lstate, s, keys[0]).astype(core.a_pending.dtype)
-        return core._replace(learner=lstate, s_pending=s, a_pending=a, ep_step=jnp.zeros((), jnp.int32),
-                             need_reset=jnp.zeros((), bool), ep_return=jnp.zeros((), jnp.float32),
-                             ep_discount=jnp.ones((), jnp.float32)), a
+        return core._replace(learner=lstate, s_pending=s, a_pending=a, ep_step=jnp.zeros_like(core.ep_step),
+                             need_reset=jnp.zeros((), bool), ep_return=jnp.zeros_like(core.ep_return),
+                             ep_discount=jnp.ones_like(core.ep_discount)), a
 
     def reset(state, inputs, ctx):
         core, a = _start_episode(state.core, flat_inputs(inputs), ctx.key)
@@ -172,8 +173,8 @@ def control_block(
                 at = jnp.where(keep, n_rows, step_capacity)  # out of range -> dropped
                 steps = set_row(steps, at, row)
             at = jnp.where(keep & ep_end, ep_count, episode_capacity)
-            info = ravel_pytree(learner.episode_info(c.learner))[0].astype(jnp.float32)
-            episodes = set_row(episodes, at, jnp.concatenate([jnp.reshape(ret, (1,)), info]))
+            info = ravel_pytree(learner.episode_info(c.learner))[0].astype(episodes.dtype)
+            episodes = set_row(episodes, at, jnp.concatenate([jnp.reshape(ret, (1,)).astype(episodes.dtype), info]))
         n_rows = jnp.where(recorded, n_rows + 1, n_rows)
         ep_count = jnp.where(recorded & ep_end, ep_count + 1, ep_count)
         if learning:
@@ -211,7 +212,7 @@ def control_block(
     def fit(state):
         c = state.core
         lstate = learner.fit(c.learner, dataset(state))
-        core = c._replace(learner=lstate, n_rows=jnp.zeros((), jnp.int32), ep_count=jnp.zeros((), jnp.int32),
+        core = c._replace(learner=lstate, n_rows=jnp.zeros_like(c.n_rows), ep_count=jnp.zeros_like(c.ep_count),
                           due=jnp.zeros((), bool), n_fits=c.n_fits + 1)
         return state._replace(core=core)
 

@@ -12,6 +12,7 @@ from typing import Callable
 import jax.numpy as jnp
 
 from hrljax.blocks.base import Block, BlockState, select_tree
+from hrljax.precision import real_dtype
 
 
 def _psi_alarm(psi: Callable, inputs) -> jnp.ndarray:
@@ -33,7 +34,7 @@ def event_block(name: str, psi: Callable) -> Block:
 
     def init(key, input_specs):
         del key, input_specs
-        return BlockState(output=jnp.zeros((1,), jnp.float32), alarm=jnp.zeros((), bool))
+        return BlockState(output=jnp.zeros((1,), real_dtype()), alarm=jnp.zeros((), bool))
 
     def begin_run(state):
         return state._replace(output=jnp.zeros_like(state.output), alarm=jnp.zeros((), bool))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from hrljax.blocks.base import Block, BlockState, identity_begin_run
+from hrljax.precision import real_dtype
 
 STATE = "state"
 REWARD = "reward"
@@ -23,14 +24,15 @@ def _keep(state, inputs, ctx):
     return state
 
 
-def placeholder(kind: str, shape: tuple, dtype=jnp.float32) -> Block:
-    """A placeholder block of ``kind`` in ``("state", "reward", "last_action")``."""
+def placeholder(kind: str, shape: tuple, dtype=None) -> Block:
+    """A placeholder block of ``kind`` in ``("state", "reward", "last_action")``; its output has
+    ``dtype`` (default: the precision policy's real dtype)."""
     if kind not in PLACEHOLDER_KINDS:
         raise ValueError(f"unknown placeholder kind {kind!r}; expected one of {PLACEHOLDER_KINDS}")
 
     def init(key, input_specs):
         del key, input_specs
-        return BlockState(output=jnp.zeros(shape, dtype), alarm=jnp.zeros((), bool))
+        return BlockState(output=jnp.zeros(shape, real_dtype() if dtype is None else dtype), alarm=jnp.zeros((), bool))
 
     return Block(
         name=kind,

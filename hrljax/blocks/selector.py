@@ -64,6 +64,7 @@ from hrljax.blocks.base import (Block, Context, FitPhase, SparsePhase, block_pha
                                 mask_inactive)
 from hrljax.blocks.placeholders import PLACEHOLDER_KINDS
 from hrljax.errors import DiagramError, DuplicateNameError, SelectorError, ShapeError
+from hrljax.precision import index_dtype, real_dtype
 
 
 class SelectorState(NamedTuple):
@@ -71,7 +72,7 @@ class SelectorState(NamedTuple):
     alarm: jax.Array  # always low
     inner: dict  # inner block name -> its state
     first: jax.Array  # [n_lists] bool
-    index: jax.Array  # int32: the list selected at the latest accepted cycle or reset
+    index: jax.Array  # index dtype: the list selected at the latest accepted cycle or reset
     reset_now: jax.Array  # [n_lists] bool, phase flag: list is reset this cycle
     called: jax.Array  # [n_lists] bool, phase flag: list is called this cycle
 
@@ -132,12 +133,11 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
     for b in flat:
         key_offset[b.name] = n_keys
         n_keys += b.n_keys
-    arange = jnp.arange(n_lists)
 
     def _index(inputs):
         if len(inputs) == 0:
             raise SelectorError(f"selector {name!r} has no inputs; its first input must be the list index")
-        return jnp.clip(jnp.ravel(inputs[0])[0].astype(jnp.int32), 0, n_lists - 1)
+        return jnp.clip(jnp.ravel(inputs[0])[0].astype(index_dtype()), 0, n_lists - 1)
 
     def _chain_inputs(inner: dict, inputs, l: int, j: int):
         return list(inputs[1:]) if j == 0 else [inner[lists[l][j - 1].name].output]
@@ -145,7 +145,7 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
     def _ctx(ctx: Context, inner: dict, b: Block, active) -> Context:
         links = (ctx.inner or {}).get(b.name)
         if links is None:
-            reward, alarm = jnp.zeros((), jnp.float32), jnp.ones((), bool)
+            reward, alarm = jnp.zeros((), real_dtype()), jnp.ones((), bool)
         else:
             reward = first_element(inner[links.reward_from].output) if links.reward_from else links.reward
             if links.has_alarm:
@@ -154,7 +154,7 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
                     alarm = alarm | inner[src].alarm.astype(bool)
             else:
                 alarm = jnp.ones((), bool)
-        return Context(reward=jnp.asarray(reward, jnp.float32), alarm=alarm, absorbing=ctx.absorbing, last=ctx.last,
+        return Context(reward=jnp.asarray(reward, real_dtype()), alarm=alarm, absorbing=ctx.absorbing, last=ctx.last,
                        active=active, key=ctx.key[key_offset[b.name]:key_offset[b.name] + b.n_keys],
                        learn=ctx.learn)
 
@@ -173,7 +173,7 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
             raise SelectorError(f"selector {name!r}: its first input (the list index) has shape {tuple(spec.shape)} and "
                                 f"dtype {jnp.dtype(spec.dtype).name}; it must be one integer or bool — connect an index "
                                 f"first (a discretization_block, a constant_block(k), or a function block returning "
-                                f"jnp.int32)")
+                                f"an integer array)")
         inner = {}
         for l, blist in enumerate(lists):
             specs = list(input_specs[1:])
@@ -194,17 +194,17 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
                                  f"{tuple(o.shape)} {jnp.dtype(o.dtype).name}); every list must end with the same output "
                                  f"shape and dtype")
         b0 = jnp.zeros((n_lists,), bool)
-        return SelectorState(jnp.zeros_like(outs[0]), jnp.zeros((), bool), inner, ~b0, jnp.zeros((), jnp.int32), b0, b0)
+        return SelectorState(jnp.zeros_like(outs[0]), jnp.zeros((), bool), inner, ~b0, jnp.zeros((), index_dtype()), b0, b0)
 
     def begin_run(state):
         inner = {b.name: b.begin_run(state.inner[b.name]) for b in flat}
         b0 = jnp.zeros((n_lists,), bool)
-        return SelectorState(jnp.zeros_like(state.output), jnp.zeros((), bool), inner, ~b0, jnp.zeros((), jnp.int32),
+        return SelectorState(jnp.zeros_like(state.output), jnp.zeros((), bool), inner, ~b0, jnp.zeros_like(state.index),
                              b0, b0)
 
     def reset(state, inputs, ctx):
         k = _index(inputs)
-        sel = arange == k
+        sel = jnp.arange(n_lists, dtype=k.dtype) == k
         inner = dict(state.inner)
         for l, blist in enumerate(lists):
             for j, b in enumerate(blist):
@@ -226,7 +226,7 @@ def selector_block(name: str, lists: Sequence[Union[Block, Sequence[Block]]], fi
     # -- the cycle, as phases ------------------------------------------------------------------
     def pre(state, inputs, ctx):
         k = _index(inputs)
-        sel = arange == k
+        sel = jnp.arange(n_lists, dtype=k.dtype) == k
         acc = ctx.accept
         return state._replace(
             index=jnp.where(acc, k, state.index),

@@ -9,6 +9,7 @@ import numpy as np
 
 from hrljax.blocks.base import Block, BlockState, flat_inputs, identity_begin_run, input_size, select_tree
 from hrljax.errors import ConfigError, ShapeError
+from hrljax.precision import index_dtype, real_dtype
 
 OUT_OF_RANGE = -1
 """Default index output of :func:`discretization_block` for a point outside the tiling."""
@@ -25,8 +26,8 @@ def constant_block(name: str, value, alarm: Optional[bool] = None) -> Block:
     """A block whose output and alarm are constant (spec §3.5, the *intended* behaviour).
 
     ``output = value`` as an array of at least one dimension: integer values keep an integer
-    dtype (int32; so a constant can drive a selector), booleans stay bool, everything else is
-    float32. ``alarm = alarm`` if given, else ``any(value != 0)`` — "output = alarm = the
+    dtype (the precision policy's index dtype; so a constant can drive a selector), booleans stay
+    bool, everything else takes the real dtype. ``alarm = alarm`` if given, else ``any(value != 0)`` — "output = alarm = the
     constant" of the thesis, read as a truth value. Every method is a no-op.
 
     The original code is broken: its constructor sets both outputs and then calls the base
@@ -36,20 +37,21 @@ def constant_block(name: str, value, alarm: Optional[bool] = None) -> Block:
     """
     arr = np.atleast_1d(np.asarray(value))
     if arr.dtype == bool:
-        dtype = jnp.bool_
+        kind = "bool"
     elif np.issubdtype(arr.dtype, np.integer):
-        dtype = jnp.int32
+        kind = "index"
     elif np.issubdtype(arr.dtype, np.floating):
-        dtype = jnp.float32
+        kind = "real"
     else:
         raise ConfigError(f"constant block {name!r}: value must be numeric, got {value!r}")
     alarm_value = bool(np.any(arr != 0)) if alarm is None else bool(alarm)
     index_range = None
-    if dtype != jnp.float32 and arr.size == 1:
+    if kind != "real" and arr.size == 1:
         index_range = (int(arr.reshape(())), int(arr.reshape(())))
 
     def init(key, input_specs):
         del key, input_specs
+        dtype = {"bool": jnp.bool_, "index": index_dtype(), "real": real_dtype()}[kind]
         return BlockState(output=jnp.asarray(arr, dtype), alarm=jnp.asarray(alarm_value))
 
     return Block(name=name, kind="constant", init=init, begin_run=identity_begin_run, reset=_keep, step=_keep,
@@ -88,7 +90,7 @@ def hold_state_block(name: str, n: Optional[int] = 2) -> Block:
             raise ShapeError(f"hold-state block {name!r}: holds the first {n} entries of its inputs, but they "
                              f"have only {size}; connect a larger input or lower n")
         m = size if n is None else n
-        z = jnp.zeros((m,), jnp.float32)
+        z = jnp.zeros((m,), real_dtype())
         return HoldState(z, jnp.zeros((), bool), z)
 
     def begin_run(state):
@@ -114,7 +116,7 @@ Scalars = Union[float, Sequence[float]]
 
 def discretization_block(name: str, low: Scalars, high: Scalars, n_tiles: Union[int, Sequence[int]],
                          out_of_range: int = OUT_OF_RANGE) -> Block:
-    """The index of the tile containing the concatenated inputs, as int32 ``[1]`` (spec §3.9, §9.1).
+    """The index of the tile containing the concatenated inputs, as an index ``[1]`` (spec §3.9, §9.1).
 
     One rectangular tiling over the first ``D`` components ``x_i`` of the inputs, with ranges
     ``[low_i, high_i)`` and ``N_i`` tiles per dimension (scalars are broadcast; ``D`` is the
@@ -134,8 +136,8 @@ when the diagram is checked. Outside the range the output is
     index with a function block) or a control block with a value-based learner (which receives
     it as a float state ``[index]``).
     """
-    low_a = np.atleast_1d(np.asarray(low, np.float64))
-    high_a = np.atleast_1d(np.asarray(high, np.float64))
+    low_a = np.atleast_1d(np.asarray(low, dtype=float))
+    high_a = np.atleast_1d(np.asarray(high, dtype=float))
     n_a = np.atleast_1d(np.asarray(n_tiles))
     if not np.issubdtype(n_a.dtype, np.integer) or np.any(n_a <= 0):
         raise ConfigError(f"discretisation block {name!r}: n_tiles must be positive integers, got {n_tiles!r}")
@@ -154,7 +156,7 @@ when the diagram is checked. Outside the range the output is
     def _tiling(d):
         lo = np.broadcast_to(low_a, (d,))
         hi = np.broadcast_to(high_a, (d,))
-        n = np.broadcast_to(n_a, (d,)).astype(np.int64)
+        n = np.broadcast_to(n_a, (d,)).astype(int)
         return lo, hi, n
 
     if fixed_d is not None:
@@ -168,17 +170,18 @@ when the diagram is checked. Outside the range the output is
 
     def index_of(inputs, d):
         lo, hi, n = _tiling(d)
-        mult = np.concatenate([[1], np.cumprod(n)[:-1]]).astype(np.int32)
         x = flat_inputs(inputs)[:d]
-        lo32, hi32 = jnp.asarray(lo, jnp.float32), jnp.asarray(hi, jnp.float32)
-        # N / (high - low) in float64, then float32: a multiplication, because XLA rewrites a division
-        # by a constant as a multiplication by its reciprocal under jit, so jit and eager would differ
-        scale32 = jnp.asarray(n / (hi - lo), jnp.float32)
-        inside = jnp.all((x >= lo32) & (x < hi32))
-        per_dim = jnp.floor((x - lo32) * scale32).astype(jnp.int32)
-        per_dim = jnp.clip(per_dim, 0, jnp.asarray(n - 1, jnp.int32))  # float rounding just below high
-        idx = jnp.sum(per_dim * jnp.asarray(mult))
-        return jnp.reshape(jnp.where(inside, idx, out_of_range).astype(jnp.int32), (1,))
+        ix = index_dtype()
+        mult = jnp.asarray(np.concatenate([[1], np.cumprod(n)[:-1]]), ix)
+        lo_r, hi_r = jnp.asarray(lo, x.dtype), jnp.asarray(hi, x.dtype)
+        # N / (high - low) in float64, then the real dtype: a multiplication, because XLA rewrites a
+        # division by a constant as a multiplication by its reciprocal under jit, so jit and eager would differ
+        scale = jnp.asarray(n / (hi - lo), x.dtype)
+        inside = jnp.all((x >= lo_r) & (x < hi_r))
+        per_dim = jnp.floor((x - lo_r) * scale).astype(ix)
+        per_dim = jnp.clip(per_dim, 0, jnp.asarray(n - 1, ix))  # float rounding just below high
+        idx = jnp.sum(per_dim * mult)
+        return jnp.reshape(jnp.where(inside, idx, out_of_range).astype(ix), (1,))
 
     def init(key, input_specs):
         del key
@@ -187,7 +190,7 @@ when the diagram is checked. Outside the range the output is
         if size < d or d == 0:
             raise ShapeError(f"discretisation block {name!r}: its tiling has {d} dimension(s), but its inputs have "
                              f"{size} component(s); connect a larger input or shorten low/high/n_tiles")
-        return BlockState(output=jnp.zeros((1,), jnp.int32), alarm=jnp.zeros((), bool))
+        return BlockState(output=jnp.zeros((1,), index_dtype()), alarm=jnp.zeros((), bool))
 
     def _dim(inputs):
         return fixed_d if fixed_d is not None else int(sum(int(np.prod(x.shape)) for x in inputs))
