@@ -28,8 +28,8 @@ def _update(table, index: tuple, value, add: bool):
     start = []
     for j, n in zip(index, table.shape):
         ok = ok & (j >= 0) & (j < n)
-        start.append(jnp.clip(j, 0, n - 1))
-    start = tuple(start) + (0,) * (table.ndim - len(index))
+        start.append(jnp.clip(j, 0, n - 1).astype(index_dtype()))  # dynamic_slice wants one index dtype
+    start = tuple(start) + (jnp.zeros((), index_dtype()),) * (table.ndim - len(index))
     size = (1,) * len(index) + table.shape[len(index):]
     old = jax.lax.dynamic_slice(table, start, size)
     value = jnp.reshape(value, size).astype(table.dtype)
