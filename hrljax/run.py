@@ -6,7 +6,8 @@ and, once it has done its episodes, waits (masked) until every lane is done. The
 and reused for every epoch.
 
 Randomness: experiment ``i`` draws only from ``fold_in(PRNGKey(seed), i)``, so experiment ``k``
-of a batch equals a batch of one started at ``first_experiment = k``.
+of a batch equals a batch of one started at ``first_experiment = k``, bit for bit: a batch of one
+is compiled as a batch of :data:`MIN_LANES` with an inactive padding lane (:func:`pad_lanes`).
 """
 from __future__ import annotations
 
@@ -79,6 +80,37 @@ class _Loop(NamedTuple):
     steps: jax.Array
     traj: jax.Array
     fits: dict  # block -> (history [B, max_fits, d], count [B])
+
+
+MIN_LANES = 2
+"""Every batch hrljax compiles has at least this many lanes. XLA:CPU's LLVM backend contracts a
+multiply and an add into one fused multiply-add (one rounding instead of two) where it sees both
+together, and it sees different pairs in the straight-line code it emits for one-element arrays
+than in the loops over longer ones: a different set of ``a * b + c`` is contracted for one lane
+than for two or more (e.g. the ship's ``x + V dt sin(theta)``), so a lane's numbers would depend
+on whether it runs alone. From two lanes on they do not (README, "Reproducibility")."""
+
+
+def n_lanes(tree) -> int:
+    """The batch size of ``tree`` (every leaf has the lanes as its leading axis)."""
+    return jax.tree_util.tree_leaves(tree)[0].shape[0]
+
+
+def pad_lanes(tree, size: int = MIN_LANES):
+    """``tree`` padded to ``size`` lanes with copies of lane 0 (unchanged if it has that many).
+
+    Used inside the compiled programs, which keep the copies inactive and return only the real
+    lanes (:func:`real_lanes`), so that no loop is ever compiled for a single lane
+    (:data:`MIN_LANES`)."""
+    n = n_lanes(tree)
+    if n >= size:
+        return tree
+    return jax.tree_util.tree_map(lambda x: jnp.concatenate([x] + [x[:1]] * (size - n)), tree)
+
+
+def real_lanes(tree, n: int):
+    """The first ``n`` lanes of ``tree`` (a batch without the padding of :func:`pad_lanes`)."""
+    return tree if n_lanes(tree) == n else jax.tree_util.tree_map(lambda x: x[:n], tree)
 
 
 def experiment_keys(seed: int, first_experiment: int, n_experiments: int) -> jax.Array:
@@ -311,6 +343,8 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
 
     def run(lanes: LaneState, n_episodes):
         n_episodes = jnp.asarray(n_episodes, index_dtype())
+        n_real = lanes.t.shape[0]
+        lanes = pad_lanes(lanes)  # a padding lane starts done: it never runs, fits or records
         n = lanes.t.shape[0]
         lanes = jax.vmap(compiled.begin_run)(lanes)
         lanes = jax.vmap(compiled.reset)(lanes)
@@ -323,7 +357,8 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
             d = jax.eval_shape(lambda b: fit_row(fn, b), jax.tree_util.tree_map(lambda x: x[0],
                                lanes.blocks[name])).shape[0]
             fits[name] = (jnp.full((n, record.max_fits, d), jnp.nan, compute_dtype()), zi)
-        loop = _Loop(lanes, zi, zf, zf, zf, zf + 1.0, zi, zi, traj, fits)
+        done = zi if n == n_real else jnp.where(jnp.arange(n, dtype=index_dtype()) < n_real, 0, n_episodes)
+        loop = _Loop(lanes, done, zf, zf, zf, zf + 1.0, zi, zi, traj, fits)
 
         def cond(c):
             return jnp.any(c.done < n_episodes)
@@ -352,7 +387,9 @@ def make_run(compiled: CompiledDiagram, learn: bool, record: Recording = Recordi
         c = jax.lax.while_loop(cond, body, loop)
         denom = jnp.maximum(c.done, 1).astype(c.J_sum.dtype)
         fit_params = {name: values for name, (values, _) in c.fits.items()}
-        return c.lanes, RunMetrics(c.J_sum / denom, c.L_sum / denom, c.steps, c.done, c.traj, fit_params)
+        per_lane = real_lanes((c.lanes, c.J_sum / denom, c.L_sum / denom, c.steps, c.done, fit_params), n_real)
+        lanes, J, L, steps, done, fit_params = per_lane
+        return lanes, RunMetrics(J, L, steps, done, c.traj, fit_params)
 
     return within(compiled.precision, run)
 
@@ -386,7 +423,7 @@ class Runner:
         self.seed = seed
         self.first_experiment = first_experiment
         self.record = record
-        self._init = jax.jit(jax.vmap(compiled.init))
+        self._init = jax.jit(lambda keys: real_lanes(jax.vmap(compiled.init)(pad_lanes(keys)), keys.shape[0]))
         options = compile_options()
         self._learn = jax.jit(make_run(compiled, learn=True, record=record), compiler_options=options)
         self._evaluate = jax.jit(make_run(compiled, learn=False, record=record), compiler_options=options)

@@ -19,7 +19,7 @@ A smaller batch is only compiled for a tail that has already lasted ``grace_cycl
 the current size (so short tails never pay a compilation). Every decision depends on the lanes'
 state only, never on wall time: the same settings give the same numbers, and a run resumed from a
 sync point repeats the uninterrupted one exactly. Experiment values do not depend on the other
-lanes; a different batch size may round a reduction differently (1 ulp), see the README.
+lanes nor on the batch size: a batch of one runs as two lanes (:data:`hrljax.run.MIN_LANES`).
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState
 from hrljax.precision import index_dtype, within
 from hrljax.rows import set_rows
-from hrljax.run import Recording, append_rows, cycle, fit_row, reset_where
+from hrljax.run import MIN_LANES, Recording, append_rows, cycle, fit_row, pad_lanes, real_lanes, reset_where
 
 SHRINK_SIZES = (16, 2)
 GRACE_CYCLES = 100_000
@@ -136,6 +136,12 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
     def advance(carry: Carry, stop, min_active, max_cycles) -> Carry:
         lanes, traj = carry
         stop = jnp.asarray(stop, index_dtype())
+        n_real = lanes.segment.shape[0]
+        lanes = pad_lanes(lanes)  # never a one-lane loop (run.MIN_LANES)
+        if lanes.segment.shape[0] > n_real:  # the padding lanes never run, fit or record
+            pad = jnp.arange(lanes.segment.shape[0]) >= n_real
+            lanes = lanes._replace(segment=jnp.where(pad, stop, lanes.segment),
+                                   experiment=jnp.where(pad, -1, lanes.experiment))
         first = lanes.starting & (lanes.segment < stop)
         lanes = start(lanes, first)
         traj = record_obs(traj, lanes, lanes.segment, lanes.done, jnp.zeros_like(lanes.length), first)
@@ -177,7 +183,7 @@ def make_advance(compiled: CompiledDiagram, plan: Plan, record: Recording = Reco
             return lanes, traj, n + 1
 
         lanes, traj, _ = jax.lax.while_loop(cond, body, (lanes, traj, jnp.zeros((), index_dtype())))
-        return Carry(lanes, traj)
+        return Carry(real_lanes(lanes, n_real), traj)
 
     return advance
 
@@ -207,7 +213,9 @@ class ScheduleRunner:
         if grace_cycles < 0:
             raise ValueError(f"grace_cycles must be >= 0, got {grace_cycles}")
         self.compiled, self.plan, self.n_experiments, self.record = compiled, plan, n_experiments, record
-        self.sizes = tuple(sorted({int(s) for s in shrink_sizes if 0 < int(s) < n_experiments}, reverse=True))
+        # a smaller batch has at least MIN_LANES lanes (a program for one would compile two anyway)
+        sizes = {max(int(s), MIN_LANES) for s in shrink_sizes if int(s) > 0}
+        self.sizes = tuple(sorted((s for s in sizes if s < n_experiments), reverse=True))
         self.grace_cycles = int(grace_cycles)
         self._advance = jax.jit(within(compiled.precision, make_advance(compiled, plan, record)),
                                 compiler_options=compile_options())

@@ -1,8 +1,10 @@
 """Per-lane schedules (hrljax.schedule): the same numbers as lock-step runs, with and without
-shrinking the batch for the tail."""
+shrinking the batch for the tail, and for an experiment run alone."""
+import jax
 import numpy as np
 import pytest
 
+from hrljax.checkpoint import read_manifest
 from hrljax.experiments import experiment
 from hrljax.experiments.protocol import make_runner, run_protocol
 from hrljax.run import Recording
@@ -36,6 +38,14 @@ def lock_step(setup):
     return np.stack(J, 1), np.stack(L, 1), steps, np.stack(fits, 1), np.asarray(m.trajectories)
 
 
+@pytest.fixture(scope="module")
+def protocol(setup):
+    """The protocol of the N experiments in one batch (per-lane schedule)."""
+    exp, runner = setup
+    return run_protocol(exp, N, EPOCHS, seed=3, progress=False, learn_episodes=LEARN, eval_episodes=EVAL,
+                        runner=runner, sync_every=2)
+
+
 def test_sync_points():
     assert sync_points(25, 5) == [5, 10, 15, 20, 25]
     assert sync_points(25, 5, after=10) == [15, 20, 25]
@@ -46,11 +56,9 @@ def test_sync_points():
         sync_points(3, 0)
 
 
-def test_per_lane_schedule_equals_lock_step_runs(setup, lock_step):
-    exp, runner = setup
+def test_per_lane_schedule_equals_lock_step_runs(protocol, lock_step):
     J, L, steps, fits, _ = lock_step
-    res = run_protocol(exp, N, EPOCHS, seed=3, progress=False, learn_episodes=LEARN, eval_episodes=EVAL,
-                       runner=runner, sync_every=2)
+    res = protocol
     # each experiment does exactly the same computation, only no longer waiting for the others
     np.testing.assert_array_equal(res.J, J)
     np.testing.assert_array_equal(res.L, L)
@@ -81,12 +89,42 @@ def test_shrinking_the_batch_changes_nothing(setup, lock_step):
     assert 2 in calls and set(sched._programs) == {N, 2}  # the tail ran in a batch of two
     assert not sched._pending  # the background-compiled program was the one used
     Js, Ls = sched.curves(carry)
-    np.testing.assert_allclose(Js, J, rtol=1e-6)
-    np.testing.assert_allclose(Ls, L, rtol=1e-6)
+    np.testing.assert_array_equal(Js, J)  # batches of two or more lanes give the same bits
+    np.testing.assert_array_equal(Ls, L)
     assert int(np.asarray(carry.lanes.steps).sum()) == steps
     np.testing.assert_array_equal(np.asarray(carry.lanes.experiment), np.arange(N))  # lanes back in place
     # the recorded experiment's last evaluation episodes, whichever batch ran them
-    np.testing.assert_allclose(sched.trajectories_of(carry)[0], traj_last, rtol=1e-5, equal_nan=True)
+    np.testing.assert_array_equal(sched.trajectories_of(carry)[0], traj_last)
+
+
+def test_an_experiment_alone_equals_the_same_experiment_in_a_batch(setup, protocol, tmp_path):
+    """``--experiments 1 --first-experiment k`` gives row k of a batch bit for bit: a one-lane batch
+    is compiled as two lanes, the second an inactive copy (XLA:CPU contracts other multiply-adds
+    into FMAs for one lane than for two or more; hrljax.run.MIN_LANES). The copy never shows:
+    curves, steps, fits, trajectories, state and checkpoint hold the real experiment only."""
+    exp, _ = setup
+    alone = make_runner(exp, 1, seed=3, record=RECORD._replace(trajectory_experiments=(0,)))
+    steps = 0
+    for k in (3, 0, 1, 2):  # one compiled program for all (the first experiment is not compiled in)
+        alone.first_experiment = k
+        res = run_protocol(exp, 1, EPOCHS, seed=3, first_experiment=k, progress=False, learn_episodes=LEARN,
+                           eval_episodes=EVAL, runner=alone, sync_every=2, checkpoint=str(tmp_path / str(k)))
+        np.testing.assert_array_equal(res.J, protocol.J[k:k + 1])
+        np.testing.assert_array_equal(res.L, protocol.L[k:k + 1])
+        fits, fits4 = res.records["fits/high"], protocol.records["fits/high"][k:k + 1]
+        assert fits.shape[1] > 0 and np.isnan(fits4[:, fits.shape[1]:]).all()
+        np.testing.assert_array_equal(fits, fits4[:, :fits.shape[1]])
+        steps += res.lane_steps
+        if k == 3:  # the experiment whose trajectories the batch recorded
+            np.testing.assert_array_equal(res.records["trajectories"], protocol.records["trajectories"])
+            assert not np.isnan(res.records["trajectories"]).all()
+            for leaf, leaf4 in zip(jax.tree_util.tree_leaves(res.state), jax.tree_util.tree_leaves(protocol.state)):
+                assert leaf.shape[0] == 1  # no padding lane in the state ...
+                np.testing.assert_array_equal(leaf, np.asarray(leaf4)[3:])
+            manifest = read_manifest(str(tmp_path / "3" / f"epoch-{EPOCHS:04d}"))
+            lanes = [leaf["shape"][0] for leaf in manifest["leaves"] if leaf["key"].startswith("['state']")]
+            assert lanes and set(lanes) == {1}  # ... nor in the checkpoint
+    assert steps == protocol.lane_steps  # the copies' steps are never counted
 
 
 def test_plan_is_checked(setup):
