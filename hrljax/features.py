@@ -1,8 +1,13 @@
 """Feature maps phi(x): small records of a static size and a pure function (spec §9.1).
 
-A :class:`Features` is ``(n_features, apply)`` with ``apply(x) -> phi`` mapping a 1-D float32
-state ``x`` to a 1-D float32 feature vector of static length ``n_features``. Records are callable
-(``features(x)``), compose with ``jax.vmap`` and carry no state.
+A :class:`Features` is ``(n_features, apply)`` with ``apply(x) -> phi`` mapping a 1-D state ``x``
+to a 1-D feature vector of static length ``n_features``. Records are callable (``features(x)``),
+compose with ``jax.vmap`` and carry no state.
+
+Dtypes follow the input (see :mod:`hrljax.precision`): a floating ``x`` gives features of
+``x.dtype``, a non-floating one features in the policy's real dtype (:func:`float_dtype`); static
+tables (tiling ranges, exponents) are kept as numpy arrays and cast where they are used, and tile
+indices are computed in the policy's index dtype.
 """
 from __future__ import annotations
 
@@ -13,7 +18,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hrljax.precision import index_dtype, real_dtype
+
 Array = jax.Array
+
+
+def float_dtype(x) -> np.dtype:
+    """The dtype a feature map, policy or distribution computes in for the input ``x``: ``x``'s
+    own dtype when it is a floating-point array, else the real dtype of the precision policy."""
+    dt = getattr(x, "dtype", None)
+    if dt is not None and jnp.issubdtype(dt, jnp.floating):
+        return np.dtype(dt)
+    return real_dtype()
 
 
 class Features(NamedTuple):
@@ -21,7 +37,8 @@ class Features(NamedTuple):
 
     Attributes:
       n_features: static length of ``phi(x)``.
-      apply: ``apply(x) -> phi``, ``x`` a 1-D array, ``phi`` float32 ``[n_features]``.
+      apply: ``apply(x) -> phi``, ``x`` a 1-D array, ``phi`` ``[n_features]`` in
+        :func:`float_dtype` of ``x``.
     """
 
     n_features: int
@@ -35,8 +52,7 @@ def constant() -> Features:
     """phi(x) = [1] (the polynomial basis with no dimensions)."""
 
     def apply(x: Array) -> Array:
-        del x
-        return jnp.ones((1,), jnp.float32)
+        return jnp.ones((1,), float_dtype(x))
 
     return Features(1, apply)
 
@@ -47,17 +63,17 @@ def identity(n: int) -> Features:
     def apply(x: Array) -> Array:
         if x.shape[-1] != n:
             raise ValueError(f"identity({n}) features got a state of shape {x.shape}")
-        return jnp.asarray(x, jnp.float32)
+        return jnp.asarray(x, float_dtype(x))
 
     return Features(int(n), apply)
 
 
 def select(indices: Sequence[int]) -> Features:
     """phi(x) = (x_{k_1}, ..., x_{k_m}) for the static ``indices`` k."""
-    idx = np.asarray(indices, dtype=np.int32).reshape(-1)
+    idx = np.asarray(indices, dtype=int).reshape(-1)
 
     def apply(x: Array) -> Array:
-        return jnp.asarray(x, jnp.float32)[idx]
+        return jnp.asarray(x, float_dtype(x))[jnp.asarray(idx, index_dtype())]
 
     return Features(int(idx.size), apply)
 
@@ -68,9 +84,9 @@ def tiling_ranges(low, high, n_tiles, n_tilings: int = 1):
     offset = (high - low) / (N n_t - n_t + 1); tiling i in [0, n_t) covers
     [low - (n_t - 1 - i) offset, high + i offset]. With n_t = 1 this is [low, high].
     """
-    low = np.asarray(low, np.float64).reshape(-1)
-    high = np.asarray(high, np.float64).reshape(-1)
-    n = np.broadcast_to(np.asarray(n_tiles, np.int64), low.shape)
+    low = np.asarray(low, dtype=float).reshape(-1)
+    high = np.asarray(high, dtype=float).reshape(-1)
+    n = np.broadcast_to(np.asarray(n_tiles, dtype=int), low.shape)
     offset = (high - low) / (n * n_tilings - n_tilings + 1)
     i = np.arange(n_tilings)[:, None]
     lows = low[None, :] - (n_tilings - 1 - i) * offset[None, :]
@@ -87,9 +103,9 @@ def tiling_ranges_sept2018(low, high, n_tiles, n_tilings: int = 1, uniform: bool
     shift, so with ``uniform=False`` the tilings of a dimension d > 0 have unequal spans (as in
     the 2018 code). With ``uniform=True`` this equals :func:`tiling_ranges`.
     """
-    low = np.asarray(low, np.float64).reshape(-1)
-    high = np.asarray(high, np.float64).reshape(-1)
-    n = np.broadcast_to(np.asarray(n_tiles, np.int64), low.shape)
+    low = np.asarray(low, dtype=float).reshape(-1)
+    high = np.asarray(high, dtype=float).reshape(-1)
+    n = np.broadcast_to(np.asarray(n_tiles, dtype=int), low.shape)
     shift = np.ones_like(low) if uniform else 2.0 * np.arange(low.size) + 1.0
     width = (high - low) / (n * n_tilings - shift * n_tilings + shift)
     i = np.arange(n_tilings)[:, None]
@@ -114,38 +130,34 @@ def tilings(lows, highs, n_tiles, components: Sequence[int] | None = None) -> Fe
       n_tiles: tiles per dimension, ``[D]`` or ``[n_t, D]`` (an int is broadcast).
       components: the state components the D dimensions read (static indices).
     """
-    lows = np.atleast_2d(np.asarray(lows, np.float64))
-    highs = np.atleast_2d(np.asarray(highs, np.float64))
+    lows = np.atleast_2d(np.asarray(lows, dtype=float))
+    highs = np.atleast_2d(np.asarray(highs, dtype=float))
     if lows.shape != highs.shape:
         raise ValueError(f"lows {lows.shape} and highs {highs.shape} must have the same shape")
     n_t, d = lows.shape
-    n = np.broadcast_to(np.asarray(n_tiles, np.int64), (n_t, d)).astype(np.int32)
+    n = np.broadcast_to(np.asarray(n_tiles, dtype=int), (n_t, d))
     if np.any(n < 1):
         raise ValueError(f"every tiling needs at least one tile per dimension, got {n_tiles}")
     if np.any(highs <= lows):
         raise ValueError("every range needs high > low")
-    comps = np.arange(d, dtype=np.int32) if components is None else np.asarray(components, np.int32).reshape(-1)
+    comps = np.arange(d) if components is None else np.asarray(components, dtype=int).reshape(-1)
     if comps.size != d:
         raise ValueError(f"components has {comps.size} entries for {d} dimensions")
-    mult = np.concatenate([np.ones((n_t, 1), np.int64), np.cumprod(n, axis=1)[:, :-1]], axis=1).astype(np.int32)
-    sizes = np.prod(n.astype(np.int64), axis=1)
-    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32)
+    mult = np.concatenate([np.ones((n_t, 1), dtype=int), np.cumprod(n, axis=1)[:, :-1]], axis=1)
+    sizes = np.prod(n, axis=1)
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     total = int(np.sum(sizes))
-
-    lo32 = jnp.asarray(lows, jnp.float32)  # [n_t, D]
-    hi32 = jnp.asarray(highs, jnp.float32)
-    width32 = jnp.asarray(highs - lows, jnp.float32)
-    n32 = jnp.asarray(n, jnp.float32)
-    nmax = jnp.asarray(n - 1)
-    mult_j, off_j = jnp.asarray(mult), jnp.asarray(offsets)
+    widths = highs - lows  # [n_t, D], computed once on the host
 
     def apply(x: Array) -> Array:
-        xs = jnp.asarray(x, jnp.float32)[comps]
-        inside = jnp.all((xs >= lo32) & (xs < hi32), axis=-1)  # [n_t]
-        comp = jnp.floor((xs - lo32) * n32 / width32).astype(jnp.int32)
-        comp = jnp.clip(comp, 0, nmax)  # float rounding just below hi
-        index = off_j + jnp.sum(comp * mult_j, axis=-1)  # [n_t]
-        onehot = jax.nn.one_hot(index, total, dtype=jnp.float32) * inside[:, None].astype(jnp.float32)
+        dt, ix = float_dtype(x), index_dtype()
+        lo, hi, width, nf = (jnp.asarray(v, dt) for v in (lows, highs, widths, n))
+        xs = jnp.asarray(x, dt)[jnp.asarray(comps, ix)]
+        inside = jnp.all((xs >= lo) & (xs < hi), axis=-1)  # [n_t]
+        comp = jnp.floor((xs - lo) * nf / width).astype(ix)
+        comp = jnp.clip(comp, 0, jnp.asarray(n - 1, ix))  # float rounding just below hi
+        index = jnp.asarray(offsets, ix) + jnp.sum(comp * jnp.asarray(mult, ix), axis=-1, dtype=ix)  # [n_t]
+        onehot = jax.nn.one_hot(index, total, dtype=dt) * inside[:, None].astype(dt)
         return jnp.sum(onehot, axis=0)
 
     return Features(total, apply)
@@ -181,7 +193,7 @@ def tiles(
     else:
         raise ValueError(f"unknown tiling generation {generation!r}; choose 'm2018' or 'sept2018'")
     d = lows.shape[1]
-    return tilings(lows, highs, np.broadcast_to(np.asarray(n_tiles, np.int64), (d,)), components)
+    return tilings(lows, highs, np.broadcast_to(np.asarray(n_tiles, dtype=int), (d,)), components)
 
 
 def tabular(n_states: int) -> Features:
@@ -191,8 +203,8 @@ def tabular(n_states: int) -> Features:
     n_states = int(n_states)
 
     def apply(x: Array) -> Array:
-        idx = jnp.asarray(x).reshape(-1)[0].astype(jnp.int32)
-        return jax.nn.one_hot(idx, n_states, dtype=jnp.float32)
+        idx = jnp.asarray(x).reshape(-1)[0].astype(index_dtype())
+        return jax.nn.one_hot(idx, n_states, dtype=float_dtype(x))
 
     return Features(n_states, apply)
 
@@ -206,24 +218,24 @@ def polynomial(degrees) -> Features:
 
     Example: ``polynomial([[0, 0], [1, 0], [0, 1], [1, 1]])`` -> (1, x_0, x_1, x_0 x_1).
     """
-    deg = np.asarray(degrees, np.int64)
+    deg = np.asarray(degrees, dtype=int)
     if deg.ndim == 1:
         deg = deg[None, :]
     if deg.ndim != 2 or np.any(deg < 0):
         raise ValueError(f"degrees must be a non-negative integer matrix [n_features, D], got {degrees}")
     n_f, d = deg.shape
     kmax = int(deg.max()) if deg.size else 0
-    deg_j = jnp.asarray(deg, jnp.int32)
-    cols = jnp.arange(d)[None, :]
 
     def apply(x: Array) -> Array:
-        xs = jnp.asarray(x, jnp.float32).reshape(-1)[:d]
-        pows = [jnp.ones((d,), jnp.float32)]
+        dt, ix = float_dtype(x), index_dtype()
+        deg_j, cols = jnp.asarray(deg, ix), jnp.arange(d, dtype=ix)[None, :]
+        xs = jnp.asarray(x, dt).reshape(-1)[:d]
+        pows = [jnp.ones((d,), dt)]
         for _ in range(kmax):
             pows.append(pows[-1] * xs)
         table = jnp.stack(pows)  # [kmax + 1, D]
         if d == 0:
-            return jnp.ones((n_f,), jnp.float32)
+            return jnp.ones((n_f,), dt)
         return jnp.prod(table[deg_j, cols], axis=1)
 
     return Features(int(n_f), apply)
@@ -233,11 +245,11 @@ def polynomial_degrees(max_degree: int, input_size: int) -> np.ndarray:
     """All exponent rows of total degree <= ``max_degree`` over ``input_size`` dimensions, by
     increasing total degree then lexicographically decreasing exponents (constant first), as the
     ``degrees`` argument of :func:`polynomial` (the M-2018 ``PolynomialBasis.generate`` set)."""
-    rows = [np.zeros(input_size, np.int64)]
+    rows = [np.zeros(input_size, dtype=int)]
     for total in range(1, int(max_degree) + 1):
         level = []
         for combo in itertools.combinations_with_replacement(range(input_size), total):
-            r = np.zeros(input_size, np.int64)
+            r = np.zeros(input_size, dtype=int)
             for c in combo:
                 r[c] += 1
             level.append(r)

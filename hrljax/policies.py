@@ -3,13 +3,19 @@
 * :class:`Policy` — stochastic, differentiable in its parameter pytree (for policy gradients):
   ``init() -> params``, ``sample(params, obs, key) -> action``,
   ``log_prob(params, obs, action) -> scalar``, ``mean(params, obs) -> action``.
-* :class:`DeterministicPolicy` — ``apply(theta, obs) -> action`` with theta a flat float32
+* :class:`DeterministicPolicy` — ``apply(theta, obs) -> action`` with theta a flat floating
   vector of static length ``n_params`` (what the BBO parameter distributions sample).
 * :class:`QPolicy` — a policy over discrete actions from action values ``q``:
-  ``sample(q, key, count) -> int32``, ``probs(q, count)`` (epsilon-greedy, Boltzmann), with
-  schedules of the learner's update counter ``count``.
+  ``sample(q, key, count) -> action index``, ``probs(q, count)`` (epsilon-greedy, Boltzmann),
+  with schedules of the learner's update counter ``count``.
 
 Policies apply their own feature map to the 1-D observation.
+
+Dtypes (see :mod:`hrljax.precision`): the initial parameters given to a factory are kept as numpy
+arrays and ``init()`` returns them in the policy's compute dtype (they are learned parameters);
+everything else follows the arrays it is given — a policy evaluated with parameters and
+observations of one dtype computes, samples (its random draws take the dtype of the parameters
+they perturb) and returns actions in that dtype. Discrete actions are in the index dtype.
 """
 from __future__ import annotations
 
@@ -20,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hrljax.features import Features
+from hrljax.features import Features, float_dtype
+from hrljax.precision import as_compute, compute_dtype, index_dtype
 
 Array = jax.Array
 
@@ -35,7 +42,7 @@ class Policy(NamedTuple):
 
 
 class DeterministicPolicy(NamedTuple):
-    """A deterministic policy a = f_theta(s), theta flat float32 ``[n_params]``."""
+    """A deterministic policy a = f_theta(s), theta a flat floating vector ``[n_params]``."""
 
     n_params: int
     apply: Callable[[Array, Array], Array]
@@ -63,29 +70,36 @@ def diag_gaussian(features: Features, mean_weights, std) -> Policy:
       mean_weights: initial W, shape ``[action_dim, n_features]``.
       std: initial std, shape ``[action_dim]`` (a scalar is broadcast).
     """
-    W0 = jnp.asarray(mean_weights, jnp.float32)
+    W0 = np.asarray(mean_weights, dtype=float)
     if W0.ndim != 2 or W0.shape[1] != features.n_features:
         raise ValueError(
             f"mean_weights must be [action_dim, {features.n_features}], got {W0.shape}")
-    std0 = jnp.broadcast_to(jnp.asarray(std, jnp.float32), (W0.shape[0],))
+    std0 = np.broadcast_to(np.asarray(std, dtype=float), (W0.shape[0],))
     action_dim = W0.shape[0]
 
     def init() -> GaussianParams:
-        return GaussianParams(W0, std0)
+        return GaussianParams(as_compute(W0), as_compute(std0))
 
     def mean(params: GaussianParams, obs: Array) -> Array:
         return params.W @ features(obs)
 
     def sample(params: GaussianParams, obs: Array, key: Array) -> Array:
-        eps = jax.random.normal(key, (action_dim,), jnp.float32)
+        eps = jax.random.normal(key, (action_dim,), params.std.dtype)
         return mean(params, obs) + params.std * eps
 
     def log_prob(params: GaussianParams, obs: Array, action: Array) -> Array:
         var = jnp.square(params.std)
-        diff = jnp.asarray(action, jnp.float32) - mean(params, obs)
+        mu = mean(params, obs)
+        diff = _floating(action, mu.dtype) - mu
         return -0.5 * jnp.sum(jnp.square(diff) / var + jnp.log(var) + math.log(2.0 * math.pi))
 
     return Policy(init=init, sample=sample, log_prob=log_prob, mean=mean)
+
+
+def _floating(x, dtype) -> Array:
+    """``x`` as an array, cast to ``dtype`` unless it is floating already."""
+    x = jnp.asarray(x)
+    return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(dtype)
 
 
 def deterministic_linear(features: Features, action_dim: int) -> DeterministicPolicy:
@@ -129,19 +143,22 @@ def diag_gaussian_fixed_std(features: Features, mean_weights, std) -> Policy:
       std: the fixed std, ``[action_dim]`` (a scalar is broadcast).
     """
     inner = diag_gaussian(features, mean_weights, std)
-    std0 = inner.init().std
+    std0 = np.broadcast_to(np.asarray(std, dtype=float), (np.shape(mean_weights)[0],))
+
+    def params(W: Array) -> GaussianParams:  # the fixed std in the dtype of W
+        return GaussianParams(W, jnp.asarray(std0, W.dtype))
 
     def init() -> Array:
         return inner.init().W
 
     def mean(W: Array, obs: Array) -> Array:
-        return inner.mean(GaussianParams(W, std0), obs)
+        return inner.mean(params(W), obs)
 
     def sample(W: Array, obs: Array, key: Array) -> Array:
-        return inner.sample(GaussianParams(W, std0), obs, key)
+        return inner.sample(params(W), obs, key)
 
     def log_prob(W: Array, obs: Array, action: Array) -> Array:
-        return inner.log_prob(GaussianParams(W, std0), obs, action)
+        return inner.log_prob(params(W), obs, action)
 
     return Policy(init=init, sample=sample, log_prob=log_prob, mean=mean)
 
@@ -159,28 +176,28 @@ def gaussian(features: Features, mean_weights, sigma) -> Policy:
       mean_weights: initial W, shape ``[action_dim, n_features]``.
       sigma: the fixed covariance ``[action_dim, action_dim]`` (positive definite).
     """
-    W0 = jnp.asarray(mean_weights, jnp.float32)
+    W0 = np.asarray(mean_weights, dtype=float)
     if W0.ndim != 2 or W0.shape[1] != features.n_features:
         raise ValueError(
             f"mean_weights must be [action_dim, {features.n_features}], got {W0.shape}")
     da = W0.shape[0]
-    sig = np.asarray(sigma, np.float64).reshape(da, da)
-    L64 = np.linalg.cholesky(sig)  # raises for a non-positive-definite Sigma, at build time
-    L = jnp.asarray(L64, jnp.float32)
-    half_logdet = float(np.sum(np.log(np.diag(L64))) + 0.5 * da * math.log(2.0 * math.pi))
+    sig = np.asarray(sigma, dtype=float).reshape(da, da)
+    L = np.linalg.cholesky(sig)  # raises for a non-positive-definite Sigma, at build time
+    half_logdet = float(np.sum(np.log(np.diag(L))) + 0.5 * da * math.log(2.0 * math.pi))
 
     def init() -> Array:
-        return W0
+        return as_compute(W0)
 
     def mean(W: Array, obs: Array) -> Array:
         return W @ features(obs)
 
     def sample(W: Array, obs: Array, key: Array) -> Array:
-        return mean(W, obs) + L @ jax.random.normal(key, (da,), jnp.float32)
+        return mean(W, obs) + jnp.asarray(L, W.dtype) @ jax.random.normal(key, (da,), W.dtype)
 
     def log_prob(W: Array, obs: Array, action: Array) -> Array:
-        diff = jnp.asarray(action, jnp.float32) - mean(W, obs)
-        z = jax.scipy.linalg.solve_triangular(L, diff, lower=True)
+        mu = mean(W, obs)
+        diff = _floating(action, mu.dtype) - mu
+        z = jax.scipy.linalg.solve_triangular(jnp.asarray(L, diff.dtype), diff, lower=True)
         return -0.5 * jnp.sum(jnp.square(z)) - half_logdet
 
     return Policy(init=init, sample=sample, log_prob=log_prob, mean=mean)
@@ -192,19 +209,22 @@ Schedule = Callable[[Array], Array]
 
 
 def as_schedule(value) -> Schedule:
-    """A float becomes a constant schedule; a callable ``count -> value`` (e.g. any optax
-    schedule) is returned unchanged."""
+    """A float becomes a constant schedule (its value in the compute dtype of the precision
+    policy); a callable ``count -> value`` (e.g. any optax schedule) is returned unchanged. Users
+    of a schedule cast its value to the dtype of what it multiplies."""
     if callable(value):
         return value
     v = float(value)
-    return lambda count: jnp.full((), v, jnp.float32)
+    return lambda count: jnp.full((), v, compute_dtype())
 
 
 class QPolicy(NamedTuple):
     """A policy over ``n`` discrete actions from action values ``q [n]``.
 
-    ``sample(q, key, count) -> int32 scalar`` and ``probs(q, count) -> [n]``; ``count`` is the
-    learner's update counter, the step of the policy's schedules (epsilon, temperature).
+    ``sample(q, key, count) -> action`` (a scalar of the index dtype of the precision policy) and
+    ``probs(q, count) -> [n]``; ``count`` is the learner's update counter, the step of the
+    policy's schedules (epsilon, temperature). Random draws and probabilities are in the dtype of
+    ``q`` (the real dtype when it is not floating).
     """
 
     sample: Callable[[Array, Array, Array], Array]
@@ -212,12 +232,17 @@ class QPolicy(NamedTuple):
 
 
 def _argmax_random_ties(q: Array, u: Array) -> Array:
-    return jnp.argmax(jnp.where(q >= jnp.max(q), u, -1.0)).astype(jnp.int32)
+    return jnp.argmax(jnp.where(q >= jnp.max(q), u, -1.0)).astype(index_dtype())
+
+
+def _value(schedule: Schedule, count: Array, q: Array) -> Array:
+    """The schedule's value at ``count`` in the dtype of the action values."""
+    return jnp.asarray(schedule(count), float_dtype(q))
 
 
 def greedy_action(q: Array, key: Array) -> Array:
-    """argmax_a q[a] with a uniformly random choice among ties (int32 scalar)."""
-    return _argmax_random_ties(q, jax.random.uniform(key, q.shape))
+    """argmax_a q[a] with a uniformly random choice among ties (an index-dtype scalar)."""
+    return _argmax_random_ties(q, jax.random.uniform(key, q.shape, float_dtype(q)))
 
 
 def epsilon_greedy(epsilon) -> QPolicy:
@@ -233,13 +258,13 @@ def epsilon_greedy(epsilon) -> QPolicy:
 
     def sample(q: Array, key: Array, count: Array) -> Array:
         n = q.shape[0]
-        u = jax.random.uniform(key, (n + 2,))  # explore?, uniform action, tie breaks
-        rand = jnp.minimum(jnp.floor(u[1] * n), n - 1).astype(jnp.int32)
-        return jnp.where(u[0] < eps_fn(count), rand, _argmax_random_ties(q, u[2:]))
+        u = jax.random.uniform(key, (n + 2,), float_dtype(q))  # explore?, uniform action, tie breaks
+        rand = jnp.minimum(jnp.floor(u[1] * n), n - 1).astype(index_dtype())
+        return jnp.where(u[0] < _value(eps_fn, count, q), rand, _argmax_random_ties(q, u[2:]))
 
     def probs(q: Array, count: Array) -> Array:
-        eps = eps_fn(count)
-        best = (q >= jnp.max(q)).astype(jnp.float32)
+        eps = _value(eps_fn, count, q)
+        best = (q >= jnp.max(q)).astype(eps.dtype)
         return eps / q.shape[0] + (1.0 - eps) * best / jnp.sum(best)
 
     return QPolicy(sample=sample, probs=probs)
@@ -253,10 +278,14 @@ def boltzmann(temperature) -> QPolicy:
     """
     tau_fn = as_schedule(temperature)
 
+    def logits(q: Array, count: Array) -> Array:
+        q = _floating(q, float_dtype(q))
+        return q / _value(tau_fn, count, q)
+
     def probs(q: Array, count: Array) -> Array:
-        return jax.nn.softmax(q / tau_fn(count))
+        return jax.nn.softmax(logits(q, count))
 
     def sample(q: Array, key: Array, count: Array) -> Array:
-        return jax.random.categorical(key, q / tau_fn(count)).astype(jnp.int32)
+        return jax.random.categorical(key, logits(q, count)).astype(index_dtype())
 
     return QPolicy(sample=sample, probs=probs)

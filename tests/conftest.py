@@ -12,3 +12,18 @@ def x64():
         yield
     finally:
         jax.config.update("jax_enable_x64", before)
+
+
+@pytest.fixture(params=["float32", "float64"])
+def precision(request):
+    """Run a test in both precision policies: ``"float32"`` as the default (no scope, x64 left
+    off) and ``"float64"`` inside ``hrljax.precision.use("float64")`` with x64 on. Yields the
+    :class:`hrljax.precision.Precision` (its ``real`` / ``index`` dtypes build the test's data)."""
+    from hrljax import precision as hp
+
+    if request.param == "float32":
+        yield hp.FLOAT32
+        return
+    request.getfixturevalue("x64")
+    with hp.use(request.param) as p:
+        yield p

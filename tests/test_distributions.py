@@ -113,3 +113,30 @@ def test_weighted_mle_single_nonzero_weight_gives_nan_std_as_in_spec():
     rho = diag_gaussian_distribution(MU, STD).mle(jnp.asarray(th), jnp.asarray(d))
     np.testing.assert_array_equal(rho.mu, th[2])
     assert np.all(np.isnan(rho.std))
+
+
+def test_diag_distribution_in_both_precisions(precision):
+    """init() gives the compute dtype, sample draws in it; log_prob, its score and the weighted
+    MLE match the float64 formulas to 1e-12 in float64."""
+    cd = precision.compute
+    tol = 1e-5 if precision.name == "float32" else 1e-12
+    dist = diag_gaussian_distribution(MU, STD)
+    rho = dist.init()
+    assert rho.mu.dtype == cd and rho.std.dtype == cd
+    assert jax.jit(dist.sample)(rho, jax.random.PRNGKey(0)).dtype == cd
+    t = np.array([0.1, 0.4, 1.0])
+    mu, sd = MU.astype(np.float64), STD.astype(np.float64)
+    lp = jax.jit(dist.log_prob)(rho, jnp.asarray(t, cd))
+    np.testing.assert_allclose(lp, np.sum(-0.5 * (t - mu) ** 2 / sd ** 2 - 0.5 * np.log(2 * math.pi * sd ** 2)),
+                               rtol=tol)
+    g = jax.jit(jax.grad(dist.log_prob))(rho, jnp.asarray(t, cd))
+    np.testing.assert_allclose(g.mu, (t - mu) / sd ** 2, rtol=tol)
+    np.testing.assert_allclose(g.std, (t - mu) ** 2 / sd ** 3 - 1 / sd, rtol=tol)
+    rng = np.random.default_rng(8)
+    th, d = rng.normal(size=(7, 3)), rng.uniform(0.1, 2.0, size=7)
+    new = jax.jit(dist.mle)(jnp.asarray(th, cd), jnp.asarray(d, cd))
+    assert new.mu.dtype == cd
+    th, d = np.asarray(jnp.asarray(th, cd), np.float64), np.asarray(jnp.asarray(d, cd), np.float64)
+    mu_w, std_w, _ = _np_weighted_mle(th, d)
+    np.testing.assert_allclose(new.mu, mu_w, rtol=tol)
+    np.testing.assert_allclose(new.std, std_w, rtol=tol)

@@ -92,3 +92,28 @@ def test_weighted_mle_dominated_weight_is_finite_and_matches_float64():
     assert np.all(np.isfinite(rho.chol)), rho.chol
     np.testing.assert_allclose(rho.mu, mu, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(rho.chol, np.float64), np.linalg.cholesky(S), rtol=1e-4, atol=1e-6)
+
+
+def test_cholesky_distribution_in_both_precisions(precision):
+    """init() gives the compute dtype, sample draws in it; log_prob and the weighted MLE match
+    the float64 formulas to 1e-12 in float64."""
+    cd = precision.compute
+    tol = 1e-5 if precision.name == "float32" else 1e-12
+    dist = cholesky_gaussian_distribution(MU, L)
+    rho = dist.init()
+    assert rho.mu.dtype == cd and rho.chol.dtype == cd
+    assert jax.jit(dist.sample)(rho, jax.random.PRNGKey(0)).dtype == cd
+    theta = np.array([0.1, 0.4, 1.0])
+    lp = jax.jit(dist.log_prob)(rho, jnp.asarray(theta, cd))
+    assert lp.dtype == cd
+    np.testing.assert_allclose(lp, _np_logpdf(theta, MU.astype(np.float64), L), rtol=tol)
+    rng = np.random.default_rng(3)
+    th, w = rng.normal(size=(9, 3)), rng.uniform(0.1, 2.0, size=9)
+    new = jax.jit(dist.mle)(jnp.asarray(th, cd), jnp.asarray(w, cd))
+    assert new.chol.dtype == cd
+    t, d = np.asarray(jnp.asarray(th, cd), np.float64), np.asarray(jnp.asarray(w, cd), np.float64)
+    mu = d @ t / d.sum()
+    S = (t - mu).T @ np.diag(d) @ (t - mu) / (d.sum() - (d ** 2).sum() / d.sum())
+    Lw = np.linalg.cholesky(S)
+    np.testing.assert_allclose(new.mu, mu, rtol=tol)
+    assert np.linalg.norm(np.asarray(new.chol, np.float64) - Lw) <= 10 * tol * np.linalg.norm(Lw)

@@ -67,3 +67,24 @@ def test_multiple_tilings_m2018_generation():
     for i in range(nt):
         expected[4 * i + _np_tile_index([x], lows[i], highs[i], n)] = 1.0
     np.testing.assert_array_equal(phi, expected)
+
+
+def test_features_follow_the_input_dtype(x64):
+    """A floating input gives features of its dtype, a non-floating one the policy's real dtype;
+    float32 and float64 inputs give the same features (exact for these values)."""
+    from hrljax import precision
+
+    maps = {"constant": F.constant(), "identity": F.identity(3), "select": F.select([2, 0]),
+            "tiles": F.tiles([-1.0, -1.0], [1.0, 1.0], [3, 4], n_tilings=2),
+            "polynomial": F.polynomial(F.polynomial_degrees(2, 3)), "tabular": F.tabular(4)}
+    x = np.array([0.25, -0.5, 0.75])
+    for name, phi in maps.items():
+        xin = np.abs(x) * 4 if name == "tabular" else x
+        out32 = np.asarray(jax.jit(phi.apply)(jnp.asarray(xin, np.float32)))
+        out64 = np.asarray(jax.jit(phi.apply)(jnp.asarray(xin, np.float64)))
+        assert out32.dtype == np.float32 and out64.dtype == np.float64, name
+        np.testing.assert_array_equal(out64, out32.astype(np.float64), err_msg=name)
+        xi = jnp.asarray([1, 0, 2], np.int32)
+        assert phi(xi).dtype == np.float32, name  # default policy: real = float32
+        with precision.use("float64"):
+            assert phi(xi).dtype == np.float64, name

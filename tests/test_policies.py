@@ -65,3 +65,33 @@ def test_deterministic_policies():
         out = jax.jit(pol.apply)(jnp.array([-0.5, 2.0]), s)
         assert out.shape == (1,)
         np.testing.assert_allclose(out, [sign * (0.5 * 2.0 + 2.0 * -3.0)])
+
+
+def test_policies_in_both_precisions(precision):
+    """init() gives the compute dtype; log_prob, its score and sample follow the parameters;
+    float64 matches the numpy formulas to 1e-12."""
+    from hrljax.policies import gaussian
+
+    cd = precision.compute
+    tol = 1e-6 if precision.name == "float32" else 1e-12
+    s, a = jnp.asarray([0.3, -2.0], cd), jnp.asarray([1.0, -0.4], cd)
+    phi, av = np.array([0.3, -2.0]), np.array([1.0, -0.4])
+    W64, std64 = W.astype(np.float64), STD.astype(np.float64)
+    pol = diag_gaussian(FEATS, W, STD)
+    params = pol.init()
+    assert params.W.dtype == cd and params.std.dtype == cd
+    lp = jax.jit(pol.log_prob)(params, s, a)
+    assert lp.dtype == cd
+    np.testing.assert_allclose(lp, _np_log_prob(W64, std64, phi, av), rtol=tol)
+    g = jax.jit(jax.grad(pol.log_prob))(params, s, a)
+    diff = av - W64 @ phi
+    np.testing.assert_allclose(g.W, np.outer(diff / std64 ** 2, phi), rtol=10 * tol)
+    np.testing.assert_allclose(g.std, -1 / std64 + diff ** 2 / std64 ** 3, rtol=10 * tol)
+    assert jax.jit(pol.sample)(params, s, jax.random.PRNGKey(0)).dtype == cd
+    sigma = np.array([[0.5, 0.2], [0.2, 0.8]])
+    full = gaussian(FEATS, W, sigma)
+    Wf = full.init()
+    assert Wf.dtype == cd and jax.jit(full.sample)(Wf, s, jax.random.PRNGKey(0)).dtype == cd
+    d = av - W64 @ phi
+    want = -0.5 * d @ np.linalg.solve(sigma, d) - 0.5 * np.linalg.slogdet(2 * math.pi * sigma)[1]
+    np.testing.assert_allclose(jax.jit(full.log_prob)(Wf, s, a), want, rtol=tol)

@@ -6,6 +6,13 @@ static Python values, everything that changes lives in the learner-state pytree.
 
 Learners *maximise* the return. Gradient learners take an optax ``GradientTransformation`` and
 feed it the *negated* ascent direction, so that any optax optimiser (which minimises) can be used.
+
+Dtypes follow the precision policy (:mod:`hrljax.precision`), read when the functions are traced:
+``init`` creates the learned parameters in the compute dtype; ``act`` evaluates the policy with
+its parameters cast to the real dtype and returns the action in the real dtype (discrete actions
+in the index dtype); ``fit`` first casts the dataset's floating fields to the compute dtype
+(:func:`compute_dataset`) and computes every statistic in it; counters and indices are in the
+index dtype.
 """
 from __future__ import annotations
 
@@ -13,6 +20,8 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from hrljax.precision import cast_floats, compute_dtype, index_dtype, real_dtype
 
 Array = jax.Array
 PyTree = Any
@@ -26,10 +35,10 @@ class StepBuffer(NamedTuple):
     horizon / termination), ``absorbing`` likewise (env absorbing OR termination condition).
     """
 
-    s: Array  # [C, ds] float32
-    a: Array  # [C, da] float32 (int32 for discrete actions)
-    r: Array  # [C] float32
-    s_next: Array  # [C, ds] float32
+    s: Array  # [C, ds] real dtype
+    a: Array  # [C, da] real dtype (index dtype for discrete actions)
+    r: Array  # [C] real dtype
+    s_next: Array  # [C, ds] real dtype
     absorbing: Array  # [C] bool
     last: Array  # [C] bool
 
@@ -43,15 +52,15 @@ class EpisodeTable(NamedTuple):
     exploring learners the policy parameters theta drawn at that episode's start).
     """
 
-    J: Array  # [E] float32
+    J: Array  # [E] compute dtype
     info: PyTree  # pytree, leading dim E
 
 
 class Dataset(NamedTuple):
     steps: StepBuffer
-    n_steps: Array  # int32 scalar: number of valid rows of ``steps``
+    n_steps: Array  # index-dtype scalar: number of valid rows of ``steps``
     episodes: EpisodeTable
-    n_episodes: Array  # int32 scalar: number of valid rows of ``episodes``
+    n_episodes: Array  # index-dtype scalar: number of valid rows of ``episodes``
 
 
 class Learner(NamedTuple):
@@ -97,7 +106,24 @@ def no_episode_info(state: PyTree) -> PyTree:
 
 def valid_mask(n_valid: Array, capacity: int) -> Array:
     """Boolean ``[capacity]`` mask of the first ``n_valid`` rows."""
-    return jnp.arange(capacity) < n_valid
+    return jnp.arange(capacity, dtype=index_dtype()) < n_valid
+
+
+def compute_dataset(dataset: Dataset) -> Dataset:
+    """``dataset`` with every floating field (``steps.s, a, r, s_next``, ``episodes.J`` and
+    ``info``) cast to the compute dtype, what a ``fit`` computes from (booleans, counters and
+    discrete actions unchanged)."""
+    return cast_floats(dataset, compute_dtype())
+
+
+def real_params(params: PyTree) -> PyTree:
+    """The learner's parameters (floating leaves) cast to the real dtype, for ``act``."""
+    return cast_floats(params, real_dtype())
+
+
+def real_obs(obs: Array) -> Array:
+    """The observation given to ``act`` in the real dtype (a non-floating one unchanged)."""
+    return cast_floats(obs, real_dtype())
 
 
 def ascent_step(optimizer, params: PyTree, opt_state, g: PyTree):

@@ -15,6 +15,7 @@ from hrljax.learners.base import Array, Dataset, Learner, ascent_step
 from hrljax.learners.gpomdp import GPOMDPState, episode_indices, policy_gradient
 from hrljax.learners.reinforce import DEFAULT_CHUNK, episode_scores, episode_sums
 from hrljax.policies import Policy
+from hrljax.precision import compute_dtype
 
 
 def enac_natural_gradient(psi: Array, critic: Array, J: Array, mask: Array) -> Array:
@@ -29,11 +30,14 @@ def enac_natural_gradient(psi: Array, critic: Array, J: Array, mask: Array) -> A
     Args:
       psi: ``[E, P]`` episode score sums; critic: ``[E, C]`` critic features of each episode's
         first state; J: ``[E]`` returns; mask: ``[E]`` valid episodes.
+
+    Solved in the compute dtype of the precision policy.
     """
+    cd = compute_dtype()
     m = jnp.asarray(mask, bool)
-    phi = jnp.concatenate([psi, critic], axis=1)
+    phi = jnp.concatenate([jnp.asarray(psi, cd), jnp.asarray(critic, cd)], axis=1)
     phi = jnp.where(m[:, None], phi, 0.0)
-    J = jnp.where(m, jnp.asarray(J, jnp.float32), 0.0)
+    J = jnp.where(m, jnp.asarray(J, cd), 0.0)
     w = jnp.linalg.lstsq(phi, J)[0]
     return w[: psi.shape[1]]
 
@@ -72,7 +76,7 @@ def enac(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
         _, ep, _, start, complete, _ = episode_indices(steps.last, dataset.n_steps)
         first = start & complete & (ep < dataset.n_episodes)
         critic = episode_sums(lambda s, a: phi_c(s), steps, dataset.n_steps, psi.shape[0],
-                              jnp.ones(ep.shape, jnp.float32), first, chunk)
+                              jnp.ones(ep.shape, compute_dtype()), first, chunk)
         g = enac_natural_gradient(psi, critic, dataset.episodes.J, mask)
         return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 

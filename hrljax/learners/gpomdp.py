@@ -17,11 +17,15 @@ from hrljax.learners.base import (
     Dataset,
     Learner,
     PyTree,
+    compute_dataset,
     no_episode_info,
     no_episode_start,
+    real_obs,
+    real_params,
     valid_mask,
 )
 from hrljax.policies import Policy
+from hrljax.precision import compute_dtype, index_dtype, real_dtype
 from hrljax.rows import add_rows
 
 
@@ -29,8 +33,10 @@ def policy_gradient(policy: Policy, optimizer: optax.GradientTransformation, fit
                     name: str) -> Learner:
     """The shell shared by step-based policy-gradient learners (GPOMDP, REINFORCE, eNAC).
 
-    State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples the policy; nothing happens
-    at episode start; ``fit(state, dataset)`` is the learner's (it reads the step buffer).
+    State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples the policy (its
+    parameters and the observation in the real dtype, the action returned in the real dtype);
+    nothing happens at episode start; ``fit(state, dataset)`` is the learner's (it reads the step
+    buffer; the wrapper casts the dataset to the compute dtype first).
     """
 
     def init(key: Array) -> GPOMDPState:
@@ -39,9 +45,12 @@ def policy_gradient(policy: Policy, optimizer: optax.GradientTransformation, fit
         return GPOMDPState(params, optimizer.init(params))
 
     def act(state: GPOMDPState, obs: Array, key: Array) -> Array:
-        return policy.sample(state.params, obs, key)
+        return policy.sample(real_params(state.params), real_obs(obs), key).astype(real_dtype())
 
-    return Learner(init=init, episode_start=no_episode_start, act=act, fit=fit, episode_info=no_episode_info,
+    def fit_compute(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
+        return fit(state, compute_dataset(dataset))
+
+    return Learner(init=init, episode_start=no_episode_start, act=act, fit=fit_compute, episode_info=no_episode_info,
                    gamma=float(gamma), needs_steps=True, name=name)
 
 
@@ -72,21 +81,22 @@ def episode_indices(last: Array, n_steps: Array):
       n_steps: number of valid rows.
 
     Returns:
-      ``(valid [C] bool, ep [C] int32, t [C] int32, start [C] bool, complete [C] bool,
-      n_complete int32)``: ``ep`` = number of episode ends strictly before the row, ``t`` = rows
-      since the episode's first row, ``complete`` = the row belongs to an episode that ends
-      (``last=True``) within the valid rows.
+      ``(valid [C] bool, ep [C], t [C], start [C] bool, complete [C] bool, n_complete)``
+      (integers in the index dtype): ``ep`` = number of episode ends strictly before the row,
+      ``t`` = rows since the episode's first row, ``complete`` = the row belongs to an episode
+      that ends (``last=True``) within the valid rows.
     """
+    ix = index_dtype()
     capacity = last.shape[0]
-    rows = jnp.arange(capacity, dtype=jnp.int32)
+    rows = jnp.arange(capacity, dtype=ix)
     valid = valid_mask(n_steps, capacity)
     last = jnp.asarray(last, bool) & valid
-    last_i = last.astype(jnp.int32)
-    ep = jnp.cumsum(last_i) - last_i
+    last_i = last.astype(ix)
+    ep = jnp.cumsum(last_i, dtype=ix) - last_i
     start = jnp.concatenate([jnp.ones((1,), bool), last[:-1]])
     first_row = jax.lax.cummax(jnp.where(start, rows, 0))
     t = rows - first_row
-    n_complete = jnp.sum(last_i)
+    n_complete = jnp.sum(last_i, dtype=ix)
     complete = valid & (ep < n_complete)
     return valid, ep, t, start, complete, n_complete
 
@@ -109,13 +119,16 @@ def gpomdp_gradient(scores: Array, r: Array, last: Array, n_steps: Array, gamma:
       scores: ``[C, P]`` per-row score vectors (invalid rows arbitrary).
       r: ``[C]`` rewards; last: ``[C]`` own-episode-end flags; n_steps: valid rows.
       gamma: discount; aliasing: use the M-2018 full-episode score for every step.
+
+    Computed in the compute dtype of the precision policy.
     """
+    cd = compute_dtype()
     capacity = scores.shape[0]
     valid, ep, t, start, complete, n_complete = episode_indices(last, n_steps)
-    scores = jnp.where(valid[:, None], scores, 0.0)
+    scores = jnp.where(valid[:, None], jnp.asarray(scores, cd), 0.0)
     psi = _segmented_cumsum(scores, start)  # [C, P]
-    disc = jnp.power(jnp.float32(gamma), t.astype(jnp.float32))
-    rho = jnp.where(valid, disc * jnp.asarray(r, jnp.float32), 0.0)  # [C]
+    disc = jnp.power(jnp.asarray(gamma, cd), t.astype(cd))
+    rho = jnp.where(valid, disc * jnp.asarray(r, cd), 0.0)  # [C]
     psi2 = jnp.square(psi)
     num = jax.ops.segment_sum(rho[:, None] * psi2, t, num_segments=capacity)
     den = jax.ops.segment_sum(psi2, t, num_segments=capacity)
@@ -128,7 +141,7 @@ def gpomdp_gradient(scores: Array, r: Array, last: Array, n_steps: Array, gamma:
     else:
         psi_used = psi
     terms = jnp.where(complete[:, None], (rho[:, None] - b[t]) * psi_used, 0.0)
-    return jnp.sum(terms, axis=0) / jnp.maximum(n_complete, 1).astype(jnp.float32)
+    return jnp.sum(terms, axis=0) / jnp.maximum(n_complete, 1).astype(cd)
 
 
 #: Rows of the step buffer processed at once by :func:`gpomdp_gradient_chunked`.
@@ -171,28 +184,31 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
       max_episode_steps: static bound T on an own episode's length (the block's horizon); the
         baseline is a ``[T, P]`` table. Default: the buffer capacity (always safe).
       chunk: rows per iteration (default :func:`default_chunk` of the capacity).
+
+    Computed in the compute dtype of the precision policy (indices in its index dtype).
     """
+    cd, ix = compute_dtype(), index_dtype()
     capacity = steps.r.shape[0]
     p_spec = jax.eval_shape(score_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
                             jax.ShapeDtypeStruct(steps.a.shape[1:], steps.a.dtype))
     P = p_spec.shape[0]
     if capacity == 0:
-        return jnp.zeros((P,), jnp.float32)
+        return jnp.zeros((P,), cd)
     T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
     E = max(1, int(n_episodes))
     B = max(1, min(int(default_chunk(capacity) if chunk is None else chunk), capacity))
-    n_steps = jnp.asarray(n_steps, jnp.int32)
+    n_steps = jnp.asarray(n_steps, ix)
     n_chunks = (n_steps + B - 1) // B
-    j = jnp.arange(B, dtype=jnp.int32)
-    zP = jnp.zeros((P,), jnp.float32)
+    j = jnp.arange(B, dtype=ix)
+    zP = jnp.zeros((P,), cd)
 
     class Run(NamedTuple):  # what a chunk continues from the previous one (its last row)
         psi: Array  # [P] score prefix of the running episode
         last: Array  # bool: the previous row ended an episode (True before the first row)
-        t: Array  # int32: step-in-episode index of the next row
-        ep: Array  # int32: episode ends so far
+        t: Array  # index dtype: step-in-episode index of the next row
+        ep: Array  # index dtype: episode ends so far
 
-    run0 = Run(zP, jnp.ones((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    run0 = Run(zP, jnp.ones((), bool), jnp.zeros((), ix), jnp.zeros((), ix))
 
     def chunk_rows(k, run):
         """The chunk's rows: psi (0 outside ``take``), episode bookkeeping, and the next ``Run``.
@@ -208,16 +224,16 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         start = take & jnp.where(j == j0, run.last, jnp.concatenate([jnp.zeros((1,), bool), last[:-1]]))
         start_at = jax.lax.cummax(jnp.where(start, j, -1))
         t = jnp.where(start_at >= 0, j - start_at, run.t + j - j0)
-        ends = last.astype(jnp.int32)
-        ep = run.ep + jnp.cumsum(ends) - ends  # episode ends strictly before the row
-        sc = jax.vmap(score_fn)(sl(steps.s), sl(steps.a))
+        ends = last.astype(ix)
+        ep = run.ep + jnp.cumsum(ends, dtype=ix) - ends  # episode ends strictly before the row
+        sc = jax.vmap(score_fn)(sl(steps.s), sl(steps.a)).astype(cd)
         sc = jnp.where(take[:, None], sc, 0.0)
         psi = _segmented_cumsum(sc, start)
         cont = start_at < 0  # still in the episode carried from the previous chunk
         psi = psi + jnp.where(cont[:, None], run.psi[None, :], 0.0)
         psi = jnp.where(take[:, None], psi, 0.0)
-        rho = jnp.where(take, jnp.power(jnp.float32(gamma), t.astype(jnp.float32))
-                        * jnp.asarray(sl(steps.r), jnp.float32), 0.0)
+        rho = jnp.where(take, jnp.power(jnp.asarray(gamma, cd), t.astype(cd))
+                        * jnp.asarray(sl(steps.r), cd), 0.0)
         nxt = Run(psi[-1], last[-1], t[-1] + 1, ep[-1] + ends[-1])
         return psi, take, last, t, ep, rho, nxt
 
@@ -232,12 +248,12 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         if aliasing:
             ee = jnp.where(last & (ep < E), ep, E)
             psi_end = add_rows(psi_end, ee, psi)
-        return run, num, den, psi_end, n_complete + jnp.sum(last.astype(jnp.int32))
+        return run, num, den, psi_end, n_complete + jnp.sum(last.astype(ix), dtype=ix)
 
-    zT = jnp.zeros((T, P), jnp.float32)
-    psi_end0 = jnp.zeros((E, P), jnp.float32) if aliasing else ()
+    zT = jnp.zeros((T, P), cd)
+    psi_end0 = jnp.zeros((E, P), cd) if aliasing else ()
     _, num, den, psi_end, n_complete = jax.lax.fori_loop(
-        0, n_chunks, pass1, (run0, zT, zT, psi_end0, jnp.zeros((), jnp.int32)))
+        0, n_chunks, pass1, (run0, zT, zT, psi_end0, jnp.zeros((), ix)))
     b = num / den
     b = jnp.where(jnp.isfinite(b), b, 0.0)  # [T, P] indexed by t
 
@@ -251,7 +267,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         return run, g + jnp.sum(terms, axis=0)
 
     _, g = jax.lax.fori_loop(0, n_chunks, pass2, (run0, zP))
-    return g / jnp.maximum(n_complete, 1).astype(jnp.float32)
+    return g / jnp.maximum(n_complete, 1).astype(cd)
 
 
 def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,

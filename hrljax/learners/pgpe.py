@@ -12,8 +12,10 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from hrljax.distributions import Distribution
-from hrljax.learners.base import Array, Dataset, Learner, PyTree, ascent_step, valid_mask
+from hrljax.learners.base import (Array, Dataset, Learner, PyTree, ascent_step, compute_dataset, real_obs,
+                                  real_params, valid_mask)
 from hrljax.policies import DeterministicPolicy
+from hrljax.precision import compute_dtype, index_dtype, real_dtype
 
 
 def parameter_exploring(policy: DeterministicPolicy, distribution: Distribution, fit, gamma: float, name: str,
@@ -21,8 +23,10 @@ def parameter_exploring(policy: DeterministicPolicy, distribution: Distribution,
     """The shell shared by parameter-exploring learners (PGPE, REPS, RWR), state :class:`PGPEState`.
 
     ``init`` draws theta ~ p(.|rho_0); ``episode_start`` draws a fresh theta ~ p(.|rho) at each
-    own episode start; ``act(state, obs, key) = policy.apply(theta, obs)`` (key unused);
-    ``episode_info = theta``, so the fit sees the theta of every episode; ``fit`` is the learner's.
+    own episode start; ``act(state, obs, key) = policy.apply(theta, obs)`` (key unused; theta and
+    obs cast to the real dtype, the action in the real dtype); ``episode_info = theta``, so the fit
+    sees the theta of every episode; ``fit`` is the learner's (the shell casts the dataset to the
+    compute dtype first). rho and theta are in the compute dtype.
     """
 
     def init(key: Array) -> PGPEState:
@@ -34,12 +38,15 @@ def parameter_exploring(policy: DeterministicPolicy, distribution: Distribution,
 
     def act(state: PGPEState, obs: Array, key: Array) -> Array:
         del key
-        return policy.apply(state.theta, obs)
+        return policy.apply(real_params(state.theta), real_obs(obs)).astype(real_dtype())
 
     def episode_info(state: PGPEState) -> Array:
         return state.theta
 
-    return Learner(init=init, episode_start=episode_start, act=act, fit=fit, episode_info=episode_info,
+    def fit_compute(state: PGPEState, dataset: Dataset) -> PGPEState:
+        return fit(state, compute_dataset(dataset))
+
+    return Learner(init=init, episode_start=episode_start, act=act, fit=fit_compute, episode_info=episode_info,
                    gamma=float(gamma), needs_steps=False, name=name)
 
 
@@ -65,12 +72,14 @@ def pgpe_gradient(scores: Array, J: Array, mask: Array) -> Array:
       b = mean_i(J_i nabla_i^2) / mean_i(nabla_i^2)   (per component, non-finite -> 0)
       g = mean_i nabla_i (J_i - b)
 
-    Means are over rows with ``mask = True`` (g = 0 if there are none).
+    Means are over rows with ``mask = True`` (g = 0 if there are none). Computed in the compute
+    dtype of the precision policy.
     """
+    cd = compute_dtype()
     m = jnp.asarray(mask, bool)
-    scores = jnp.where(m[:, None], scores, 0.0)
-    J = jnp.where(m, jnp.asarray(J, jnp.float32), 0.0)
-    n = jnp.maximum(jnp.sum(m), 1).astype(jnp.float32)
+    scores = jnp.where(m[:, None], jnp.asarray(scores, cd), 0.0)
+    J = jnp.where(m, jnp.asarray(J, cd), 0.0)
+    n = jnp.maximum(jnp.sum(m, dtype=index_dtype()), 1).astype(cd)
     s2 = jnp.square(scores)
     b = (jnp.sum(J[:, None] * s2, axis=0) / n) / (jnp.sum(s2, axis=0) / n)
     b = jnp.where(jnp.isfinite(b), b, 0.0)

@@ -25,6 +25,7 @@ from hrljax.learners.base import (
 from hrljax.learners.gpomdp import GPOMDPState, episode_indices, policy_gradient
 from hrljax.learners.pgpe import pgpe_gradient
 from hrljax.policies import Policy
+from hrljax.precision import compute_dtype, index_dtype
 from hrljax.rows import add_rows
 
 #: Rows of the step buffer processed at once when summing per-episode quantities: bounds the
@@ -51,28 +52,29 @@ def episode_sums(row_fn: Callable[[Array, Array], Array], steps: StepBuffer, n_s
       chunk: rows per iteration.
 
     Returns:
-      ``[E, P]`` float32.
+      ``[E, P]`` in the compute dtype of the precision policy.
     """
+    cd, ix = compute_dtype(), index_dtype()
     capacity = steps.r.shape[0]
     _, ep, _, _, _, _ = episode_indices(steps.last, n_steps)
     B = max(1, min(int(chunk), capacity))
     p_spec = jax.eval_shape(row_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
                             jax.ShapeDtypeStruct(steps.a.shape[1:], steps.a.dtype))
-    out0 = jnp.zeros((n_episodes,) + p_spec.shape, jnp.float32)
+    out0 = jnp.zeros((n_episodes,) + p_spec.shape, cd)
     if capacity == 0:
         return out0
-    n_chunks = (jnp.asarray(n_steps, jnp.int32) + B - 1) // B
+    n_chunks = (jnp.asarray(n_steps, ix) + B - 1) // B
 
     def body(k, out):
         first = k * B
         start = jnp.minimum(first, capacity - B)  # the last chunk may overlap the previous one
-        rows = start + jnp.arange(B, dtype=jnp.int32)
+        rows = start + jnp.arange(B, dtype=ix)
         take = (rows >= first) & jax.lax.dynamic_slice_in_dim(row_mask, start, B)
         s = jax.lax.dynamic_slice_in_dim(steps.s, start, B)
         a = jax.lax.dynamic_slice_in_dim(steps.a, start, B)
-        w = jax.lax.dynamic_slice_in_dim(row_weight, start, B)
+        w = jax.lax.dynamic_slice_in_dim(row_weight, start, B).astype(cd)
         e = jax.lax.dynamic_slice_in_dim(ep, start, B)
-        vals = jax.vmap(row_fn)(s, a)
+        vals = jax.vmap(row_fn)(s, a).astype(cd)
         take_b = take.reshape((B,) + (1,) * (vals.ndim - 1))
         vals = jnp.where(take_b, w.reshape(take_b.shape) * vals, 0.0)
         e = jnp.where(take & (e < n_episodes), e, n_episodes)  # out of range -> dropped
@@ -95,10 +97,11 @@ def episode_scores(policy: Policy, params: PyTree, dataset: Dataset, discount: O
     E = dataset.episodes.J.shape[0]
     valid, ep, t, start, complete, _ = episode_indices(steps.last, dataset.n_steps)
     mask_rows = complete & (ep < dataset.n_episodes)
+    cd = compute_dtype()
     if discount is None:
-        w = jnp.ones(t.shape, jnp.float32)
+        w = jnp.ones(t.shape, cd)
     else:
-        w = jnp.power(jnp.float32(discount), t.astype(jnp.float32))
+        w = jnp.power(jnp.asarray(discount, cd), t.astype(cd))
 
     def score(s, a):
         return jax.grad(lambda p: policy.log_prob(unravel(p), s, a))(flat)

@@ -1,28 +1,32 @@
 """Episodic relative entropy policy search, REPS (spec §10.5; Peters et al. 2010).
 
 Episode-based: reads only ``dataset.episodes``. The dual is minimised inside JAX with a fixed
-number of iterations (no scipy, no host round trip), so a fit is jit/vmap safe.
+number of iterations (no scipy, no host round trip), so a fit is jit/vmap safe. Everything (the
+dual, eta, the weights) is computed in the compute dtype of the precision policy.
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from hrljax.distributions import Distribution
 from hrljax.learners.base import Array, Learner
 from hrljax.learners.rwr import masked_max, weighted_mle_learner
 from hrljax.policies import DeterministicPolicy
+from hrljax.precision import compute_dtype, index_dtype
 
-#: Lower bound of eta (float32 machine epsilon), as in M-2018's L-BFGS-B bounds.
-ETA_MIN = float(np.finfo(np.float32).eps)
+#: Lower bound of eta, 2^-23 (the machine epsilon of single precision), as in M-2018's L-BFGS-B
+#: bounds. It is a bound of the original algorithm, not a rounding artefact, so it is the same in
+#: every precision policy (it is representable exactly in all of them).
+ETA_MIN = 2.0 ** -23
 
 
 def _moments(J: Array, mask: Array, eta: Array):
+    cd = compute_dtype()
     m = jnp.asarray(mask, bool)
-    n = jnp.maximum(jnp.sum(m), 1).astype(jnp.float32)
+    n = jnp.maximum(jnp.sum(m, dtype=index_dtype()), 1).astype(cd)
     jmax = masked_max(J, m)
-    delta = jnp.where(m, jnp.asarray(J, jnp.float32) - jmax, 0.0)
+    delta = jnp.where(m, jnp.asarray(J, cd) - jmax, 0.0)
     e = jnp.where(m, jnp.exp(delta / eta), 0.0)
     m0 = jnp.sum(e) / n
     m1 = jnp.sum(e * delta) / n
@@ -51,19 +55,24 @@ def reps_eta(J: Array, mask: Array, eps: float, n_bracket: int = 32, n_bisect: i
     upper bracket starts at eta = 1 (M-2018's starting point) and is multiplied by 8 while
     g' < 0 (``n_bracket`` times at most, i.e. up to 8^32); then ``n_bisect`` bisection steps
     on [log ETA_MIN, log hi] return the upper end (g' >= 0 there). Fixed trip counts: fine
-    under jit and vmap.
+    under jit and vmap. Each bisection step halves the bracket of log(eta) (at least
+    log(1 / ETA_MIN) = 15.9 and at most 15.9 + 32 log 8 = 82.4 wide), so 64 steps pin it to
+    below 5e-18, finer than double precision resolves: the default counts solve the dual to
+    machine precision in every precision policy.
     """
     eps = float(eps)
+    cd = compute_dtype()
 
     def gprime(log_eta):
         return reps_dual_grad(jnp.exp(log_eta), J, mask, eps)
 
-    lo0 = jnp.log(jnp.float32(ETA_MIN))
+    lo0 = jnp.log(jnp.asarray(ETA_MIN, cd))
+    log8 = jnp.log(jnp.asarray(8.0, cd))
 
     def expand(_, hi):
-        return jnp.where(gprime(hi) < 0.0, hi + jnp.log(8.0), hi)
+        return jnp.where(gprime(hi) < 0.0, hi + log8, hi)
 
-    hi = jax.lax.fori_loop(0, n_bracket, expand, jnp.zeros((), jnp.float32))
+    hi = jax.lax.fori_loop(0, n_bracket, expand, jnp.zeros((), cd))
 
     def bisect(_, lohi):
         lo, hi = lohi
@@ -73,7 +82,7 @@ def reps_eta(J: Array, mask: Array, eps: float, n_bracket: int = 32, n_bisect: i
 
     _, hi = jax.lax.fori_loop(0, n_bisect, bisect, (lo0, hi))
     at_bound = gprime(lo0) >= 0.0
-    return jnp.where(at_bound, jnp.float32(ETA_MIN), jnp.exp(hi))
+    return jnp.where(at_bound, jnp.asarray(ETA_MIN, cd), jnp.exp(hi))
 
 
 def reps_weights(J: Array, mask: Array, eps: float, **solver) -> Array:
@@ -81,7 +90,7 @@ def reps_weights(J: Array, mask: Array, eps: float, **solver) -> Array:
     m = jnp.asarray(mask, bool)
     eta = reps_eta(J, m, eps, **solver)
     jmax = masked_max(J, m)
-    delta = jnp.where(m, jnp.asarray(J, jnp.float32) - jmax, 0.0)
+    delta = jnp.where(m, jnp.asarray(J, compute_dtype()) - jmax, 0.0)
     return jnp.where(m, jnp.exp(delta / eta), 0.0)
 
 

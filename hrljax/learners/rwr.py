@@ -14,20 +14,22 @@ from hrljax.distributions import Distribution
 from hrljax.learners.base import Array, Dataset, Learner, valid_mask
 from hrljax.learners.pgpe import PGPEState, parameter_exploring
 from hrljax.policies import DeterministicPolicy
+from hrljax.precision import compute_dtype
 
 
 def masked_max(J: Array, mask: Array) -> Array:
-    """max_i J_i over the rows with ``mask = True`` (0 if there are none)."""
+    """max_i J_i over the rows with ``mask = True`` (0 if there are none), in the compute dtype."""
     m = jnp.asarray(mask, bool)
-    jmax = jnp.max(jnp.where(m, jnp.asarray(J, jnp.float32), -jnp.inf))
+    jmax = jnp.max(jnp.where(m, jnp.asarray(J, compute_dtype()), -jnp.inf))
     return jnp.where(jnp.any(m), jmax, 0.0)
 
 
 def rwr_weights(J: Array, mask: Array, beta: float) -> Array:
-    """RWR sample weights d_i = exp(beta (J_i - max_j J_j)) over the valid rows (0 elsewhere)."""
+    """RWR sample weights d_i = exp(beta (J_i - max_j J_j)) over the valid rows (0 elsewhere), in the
+    compute dtype."""
     m = jnp.asarray(mask, bool)
     jmax = masked_max(J, m)
-    return jnp.where(m, jnp.exp(beta * (jnp.where(m, jnp.asarray(J, jnp.float32), jmax) - jmax)), 0.0)
+    return jnp.where(m, jnp.exp(beta * (jnp.where(m, jnp.asarray(J, compute_dtype()), jmax) - jmax)), 0.0)
 
 
 def weighted_mle_learner(policy: DeterministicPolicy, distribution: Distribution, gamma: float,

@@ -4,10 +4,12 @@
 Action values are linear in features, Q(s, a) = W[a] . phi(s) with ``W [n_actions,
 n_features]``; a *tabular* Q is the special case ``phi = features.tabular(n_states)`` (the state
 is a length-1 array holding an integer index, e.g. from a discretisation block), where the
-updates below reduce to the table updates of the thesis repo / M-2018. Actions are int32 arrays
-of shape ``[1]``, drawn by an :class:`~hrljax.policies.QPolicy` (epsilon-greedy, Boltzmann)
-from ``q = W phi(s)``; learning rate and exploration are schedules of the learner's update
-counter ``count`` (optax schedules, or floats for constants).
+updates below reduce to the table updates of the thesis repo / M-2018. Actions are arrays of
+shape ``[1]`` in the index dtype of the precision policy, drawn by an
+:class:`~hrljax.policies.QPolicy` (epsilon-greedy, Boltzmann) from ``q = W phi(s)``; learning
+rate and exploration are schedules of the learner's update counter ``count`` (optax schedules, or
+floats for constants). ``W``, the traces and every update are in the compute dtype, ``act``
+evaluates ``q`` in the real dtype.
 
 One transition (phi = phi(s), phi' = phi(s'), alpha = learning_rate(count)):
 
@@ -44,8 +46,9 @@ import jax
 import jax.numpy as jnp
 
 from hrljax.features import Features, tabular
-from hrljax.learners.base import Array, Dataset, Learner, no_episode_info
+from hrljax.learners.base import Array, Dataset, Learner, compute_dataset, no_episode_info, real_obs
 from hrljax.policies import QPolicy, as_schedule
+from hrljax.precision import compute_dtype, index_dtype, real_dtype
 
 KINDS = ("q", "sarsa", "watkins", "watkins_current")
 TRACES = ("replacing", "accumulating")
@@ -54,10 +57,10 @@ TRACES = ("replacing", "accumulating")
 class HeldTransition(NamedTuple):
     """A recorded transition waiting for the next action a' (SARSA, textbook Watkins)."""
 
-    phi: Array  # [n_features]
-    a: Array  # int32 scalar
-    r: Array  # float32 scalar
-    phi_next: Array  # [n_features]
+    phi: Array  # [n_features] compute dtype
+    a: Array  # index-dtype scalar
+    r: Array  # compute-dtype scalar
+    phi_next: Array  # [n_features] compute dtype
     valid: Array  # bool scalar
 
 
@@ -65,10 +68,11 @@ class TDState(NamedTuple):
     """Learner state of the TD learners.
 
     Attributes:
-      W: ``[n_actions, n_features]`` action-value weights (the Q table when tabular).
+      W: ``[n_actions, n_features]`` action-value weights (the Q table when tabular), in the
+        compute dtype.
       e: eligibility traces, same shape (always zero for Q-learning).
-      count: int32 number of updates so far (the step of the learning-rate and policy
-        schedules).
+      count: number of updates so far, in the index dtype (the step of the learning-rate and
+        policy schedules).
       key: PRNG key for draws inside ``fit`` (SARSA's a' at a truncated episode end).
       held: the transition waiting for a' (see the module docstring).
     """
@@ -86,10 +90,12 @@ def td_update(kind: str, W: Array, e: Array, phi: Array, a: Array, r: Array, phi
     """One TD update of ``(W, e)`` for one transition (the equations of the module docstring).
 
     ``a_next`` is used by ``"sarsa"`` (the bootstrap action) and ``"watkins"`` (the trace
-    cut); the others ignore it. Returns ``(W, e)``.
+    cut); the others ignore it. Returns ``(W, e)``, computed in the dtype of ``W`` (``r`` and
+    ``alpha`` are cast to it).
     """
-    a = jnp.asarray(a, jnp.int32).reshape(())
-    a_next = jnp.asarray(a_next, jnp.int32).reshape(())
+    a = jnp.asarray(a, index_dtype()).reshape(())
+    a_next = jnp.asarray(a_next, index_dtype()).reshape(())
+    alpha = jnp.asarray(alpha, W.dtype)
     absorbing = jnp.asarray(absorbing, bool)
     q_next_all = W @ phi_next
     q_max = jnp.max(q_next_all)
@@ -98,7 +104,7 @@ def td_update(kind: str, W: Array, e: Array, phi: Array, a: Array, r: Array, phi
     else:
         q_next = q_max
     q_next = jnp.where(absorbing, 0.0, q_next)
-    delta = jnp.asarray(r, jnp.float32) + gamma * q_next - W[a] @ phi
+    delta = jnp.asarray(r, W.dtype) + gamma * q_next - W[a] @ phi
     onehot = jax.nn.one_hot(a, W.shape[0], dtype=W.dtype)[:, None]
     if kind == "q":
         return W + alpha * delta * onehot * phi[None, :], e
@@ -123,8 +129,9 @@ def td_learner(kind: str, features: Union[Features, int], n_actions: int, policy
     """A TD learner of ``kind`` in ``KINDS`` (see the module docstring), step-based.
 
     State :class:`TDState`. ``act(state, obs, key)`` draws ``policy.sample(W phi(obs), key,
-    count)`` as an int32 ``[1]`` array; ``episode_start`` clears the traces (and any held
-    transition); ``fit`` processes the dataset's valid step rows in order.
+    count)`` (W and obs cast to the real dtype) as a ``[1]`` array of the index dtype;
+    ``episode_start`` clears the traces (and any held transition); ``fit`` processes the
+    dataset's valid step rows in order, in the compute dtype.
 
     Args:
       kind: ``"q"``, ``"sarsa"``, ``"watkins"`` or ``"watkins_current"``.
@@ -148,21 +155,27 @@ def td_learner(kind: str, features: Union[Features, int], n_actions: int, policy
     alpha_fn = as_schedule(learning_rate)
     waits = kind in ("sarsa", "watkins")  # needs the next executed action
 
+    init_value = float(init_value)
+
     def empty_held() -> HeldTransition:
-        z = jnp.zeros((nf,), jnp.float32)
-        return HeldTransition(z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32), z, jnp.zeros((), bool))
+        cd = compute_dtype()
+        z = jnp.zeros((nf,), cd)
+        return HeldTransition(z, jnp.zeros((), index_dtype()), jnp.zeros((), cd), z, jnp.zeros((), bool))
 
     def init(key: Array) -> TDState:
-        W = jnp.full((n_actions, nf), init_value, jnp.float32)
-        return TDState(W, jnp.zeros_like(W), jnp.zeros((), jnp.int32), key, empty_held())
+        W = jnp.full((n_actions, nf), init_value, compute_dtype())
+        return TDState(W, jnp.zeros_like(W), jnp.zeros((), index_dtype()), key, empty_held())
 
     def episode_start(state: TDState, key: Array) -> TDState:
         del key
         return state._replace(e=jnp.zeros_like(state.e), held=empty_held())
 
+    def greedy_values(W: Array, obs: Array) -> Array:  # Q(obs, .) for the policy, in the real dtype
+        return W.astype(real_dtype()) @ phi_fn(real_obs(obs))
+
     def act(state: TDState, obs: Array, key: Array) -> Array:
-        q = state.W @ phi_fn(obs)
-        return jnp.reshape(policy.sample(q, key, state.count), (1,)).astype(jnp.int32)
+        q = greedy_values(state.W, obs)
+        return jnp.reshape(policy.sample(q, key, state.count), (1,)).astype(index_dtype())
 
     def update(state: TDState, go, phi, a, r, phi_next, absorbing, a_next) -> TDState:
         W, e = td_update(kind, state.W, state.e, phi, a, r, phi_next, absorbing, a_next,
@@ -171,20 +184,20 @@ def td_learner(kind: str, features: Union[Features, int], n_actions: int, policy
                               count=jnp.where(go, state.count + 1, state.count))
 
     def fit(state: TDState, dataset: Dataset) -> TDState:
-        steps = dataset.steps
+        steps = compute_dataset(dataset).steps
 
         def row(k, st: TDState) -> TDState:
             phi, phi_next = phi_fn(steps.s[k]), phi_fn(steps.s_next[k])
-            a = jnp.asarray(steps.a[k], jnp.int32).reshape(-1)[0]
+            a = jnp.asarray(steps.a[k], index_dtype()).reshape(-1)[0]
             r, absorbing, last = steps.r[k], steps.absorbing[k], steps.last[k]
             if waits:  # 1. the held transition, with a' = this row's (executed) action
                 h = st.held
                 st = update(st, h.valid, h.phi, h.a, h.r, h.phi_next, jnp.zeros((), bool), a)
             key, k_next = jax.random.split(st.key)
             st = st._replace(key=key)
-            a_next = jnp.zeros((), jnp.int32)
-            if kind == "sarsa":  # truncated end of an episode: draw a' from the policy
-                a_next = policy.sample(st.W @ phi_next, k_next, st.count)
+            a_next = jnp.zeros((), index_dtype())
+            if kind == "sarsa":  # truncated end of an episode: draw a' from the policy (as act)
+                a_next = policy.sample(greedy_values(st.W, steps.s_next[k]), k_next, st.count)
             now = last | absorbing | (not waits)
             st = update(st, now, phi, a, r, phi_next, absorbing, a_next)
             held = HeldTransition(phi, a, r, phi_next, ~now) if waits else st.held

@@ -36,7 +36,9 @@ def _returns():
     return np.array([sum(GAMMA ** t * r for t, (_, _, r) in enumerate(ep)) for ep in EPISODES])
 
 
-def _dataset():
+def _dataset(p=None):
+    """The dataset, in the dtypes of the precision policy ``p`` (default: float32)."""
+    real, index, compute = (np.float32, np.int32, np.float32) if p is None else (p.real, p.index, p.compute)
     s, a, r, last = [], [], [], []
     for ep in EPISODES:
         for k, (si, ai, ri) in enumerate(ep):
@@ -44,11 +46,11 @@ def _dataset():
     n = len(s)
     for _ in range(CAP - n):
         s.append([np.nan]), a.append([np.nan]), r.append(np.nan), last.append(True)
-    steps = StepBuffer(jnp.asarray(s, jnp.float32), jnp.asarray(a, jnp.float32), jnp.asarray(r, jnp.float32),
-                       jnp.zeros((CAP, 1), jnp.float32), jnp.zeros((CAP,), bool), jnp.asarray(last))
-    J = np.full((E_CAP,), np.nan, np.float32)
+    steps = StepBuffer(jnp.asarray(s, real), jnp.asarray(a, real), jnp.asarray(r, real),
+                       jnp.zeros((CAP, 1), real), jnp.zeros((CAP,), bool), jnp.asarray(last))
+    J = np.full((E_CAP,), np.nan, compute)
     J[:len(EPISODES)] = _returns()
-    return Dataset(steps, jnp.int32(n), EpisodeTable(jnp.asarray(J), ()), jnp.int32(len(EPISODES)))
+    return Dataset(steps, jnp.asarray(n, index), EpisodeTable(jnp.asarray(J), ()), jnp.asarray(len(EPISODES), index))
 
 
 def _np_natural_gradient(critic, discount):
@@ -69,20 +71,22 @@ def _np_natural_gradient(critic, discount):
 
 @pytest.mark.parametrize("critic,discount,opt", [(None, False, "sgd"), (None, False, "adaptive"),
                                                  ("poly", False, "sgd"), (None, True, "sgd")])
-def test_one_update_matches_numpy(critic, discount, opt):
+def test_one_update_matches_numpy(critic, discount, opt, precision):
     eps = 0.3
     tx = optax.sgd(1.0) if opt == "sgd" else adaptive_step(eps)
     learner = enac(diag_gaussian(PHI, W0, STD0), tx, GAMMA,
                    critic_features=None if critic is None else PHI, discount_scores=discount, chunk=5)
     assert learner.needs_steps
     state = learner.init(jax.random.PRNGKey(0))
-    new = jax.jit(learner.fit)(state, _dataset())
+    new = jax.jit(learner.fit)(state, _dataset(precision))
+    assert new.params.W.dtype == precision.compute
     g = _np_natural_gradient(critic, discount)
     if opt == "adaptive":
         g = np.sqrt(eps) * g / np.linalg.norm(g)
     got = np.concatenate([(np.asarray(new.params.W, np.float64) - W0).ravel(),
                           np.asarray(new.params.std, np.float64) - STD0])
-    assert np.linalg.norm(got - g) <= 1e-5 * np.linalg.norm(g), (got, g)
+    tol = 1e-5 if precision.name == "float32" else 1e-10
+    assert np.linalg.norm(got - g) <= tol * np.linalg.norm(g), (got, g)
 
 
 def test_improves_on_one_step_bandit():

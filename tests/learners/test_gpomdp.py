@@ -21,7 +21,7 @@ EPISODES = [
 ]
 
 
-def _dataset(da):
+def _dataset(da, real=np.float32, index=np.int32):
     s, a, r, last = [], [], [], []
     for ep in EPISODES:
         for k, (si, ai, ri) in enumerate(ep):
@@ -30,11 +30,11 @@ def _dataset(da):
     for _ in range(CAP - n):  # garbage rows must be ignored
         s.append([np.nan]), a.append([np.nan] * da), r.append(np.nan), last.append(True)
     steps = StepBuffer(
-        s=jnp.asarray(s, jnp.float32), a=jnp.asarray(a, jnp.float32),
-        r=jnp.asarray(r, jnp.float32), s_next=jnp.zeros((CAP, 1), jnp.float32),
+        s=jnp.asarray(s, real), a=jnp.asarray(a, real),
+        r=jnp.asarray(r, real), s_next=jnp.zeros((CAP, 1), real),
         absorbing=jnp.zeros((CAP,), bool), last=jnp.asarray(last))
-    eps = EpisodeTable(J=jnp.zeros((4,), jnp.float32), info=())
-    return Dataset(steps, jnp.int32(n), eps, jnp.int32(3))
+    eps = EpisodeTable(J=jnp.zeros((4,), real), info=())
+    return Dataset(steps, jnp.asarray(n, index), eps, jnp.asarray(3, index))
 
 
 def _np_gradient(phi_fn, W, std, da, aliasing):
@@ -81,7 +81,8 @@ CASES = {
 @pytest.mark.parametrize("case", sorted(CASES))
 @pytest.mark.parametrize("aliasing", [False, True])
 @pytest.mark.parametrize("opt", ["sgd", "adaptive"])
-def test_one_update_matches_numpy(case, aliasing, opt):
+def test_one_update_matches_numpy(case, aliasing, opt, precision):
+    """float32: within float32 rounding of the float64 reference; float64: within 1e-10."""
     feats, phi_fn, W, std = CASES[case]
     da = W.shape[0]
     eps = 0.3
@@ -90,7 +91,8 @@ def test_one_update_matches_numpy(case, aliasing, opt):
     assert learner.needs_steps and learner.gamma == GAMMA
     state = learner.init(jax.random.PRNGKey(0))
     assert isinstance(state, GPOMDPState) and isinstance(state.params, GaussianParams)
-    new = jax.jit(learner.fit)(state, _dataset(da))
+    new = jax.jit(learner.fit)(state, _dataset(da, precision.real, precision.index))
+    assert new.params.W.dtype == precision.compute
     gW, gs = _np_gradient(phi_fn, W, std, da, aliasing)
     if opt == "adaptive":
         norm = np.sqrt((gW ** 2).sum() + (gs ** 2).sum())
@@ -99,7 +101,8 @@ def test_one_update_matches_numpy(case, aliasing, opt):
     ds = np.asarray(new.params.std, np.float64) - std
     got, want = np.concatenate([dW.ravel(), ds]), np.concatenate([gW.ravel(), gs])
     assert np.all(np.isfinite(got))
-    assert np.linalg.norm(got - want) <= 1e-5 * np.linalg.norm(want)
+    tol = 1e-5 if precision.name == "float32" else 1e-10
+    assert np.linalg.norm(got - want) <= tol * np.linalg.norm(want)
 
 
 def test_episode_indices_with_trailing_partial_episode():
@@ -133,3 +136,31 @@ def test_improves_on_one_step_bandit():
         state = iteration(state, key)
     mu = float(state.params.W[0, 0])
     assert abs(mu - 2.0) < 0.75, mu
+
+
+def test_all_failing_batch_gives_a_full_step_in_float32_and_almost_none_in_float64(x64):
+    """r = -1 at every step of 10 equally long episodes: the exact GPOMDP direction is 0 (the
+    per-step baseline equals the common discounted reward). In float32 the rounding noise of
+    rho_t - b_t is scaled by the adaptive step to a full step sqrt(eps); in float64 the step is
+    (nearly) zero."""
+    from hrljax import precision
+
+    n_eps, T, eps = 10, 8, 0.1
+    rng = np.random.default_rng(0)
+    s, a = rng.uniform(-1, 1, (n_eps * T, 2)), rng.normal(size=(n_eps * T, 1))
+    last = np.tile(np.arange(T) == T - 1, n_eps)
+    steps = {}
+    for name in ("float32", "float64"):
+        with precision.use(name) as p:
+            learner = gpomdp(diag_gaussian(F.polynomial([[0, 0], [1, 0], [0, 1]]), [[0.1, -0.2, 0.3]], [0.5]),
+                             adaptive_step(eps), 0.99, aliasing=True)
+            state = learner.init(jax.random.PRNGKey(0))
+            rows = StepBuffer(s.astype(p.real), a.astype(p.real), -np.ones(n_eps * T, p.real), s.astype(p.real),
+                              np.zeros(n_eps * T, bool), last)
+            data = Dataset(rows, np.asarray(n_eps * T, p.index), EpisodeTable(np.zeros(n_eps, p.compute), ()),
+                           np.asarray(n_eps, p.index))
+            new = jax.jit(learner.fit)(state, data)
+        steps[name] = np.sqrt(sum(np.sum((np.asarray(x, np.float64) - np.asarray(y, np.float64)) ** 2)
+                                  for x, y in zip(new.params, state.params)))
+    assert abs(steps["float32"] - np.sqrt(eps)) < 1e-6, steps
+    assert steps["float64"] < 1e-5, steps

@@ -21,12 +21,12 @@ def _empty_steps():
     return StepBuffer(z, z, jnp.zeros((0,)), z, jnp.zeros((0,), bool), jnp.zeros((0,), bool))
 
 
-def _dataset():
-    th = np.full((CAP, 2), np.nan, np.float32)  # invalid rows hold garbage
-    j = np.full((CAP,), np.nan, np.float32)
+def _dataset(compute=np.float32, index=np.int32):
+    th = np.full((CAP, 2), np.nan, compute)  # invalid rows hold garbage
+    j = np.full((CAP,), np.nan, compute)
     th[:4], j[:4] = THETAS, J
-    return Dataset(_empty_steps(), jnp.int32(0),
-                   EpisodeTable(jnp.asarray(j), jnp.asarray(th)), jnp.int32(4))
+    return Dataset(_empty_steps(), jnp.asarray(0, index),
+                   EpisodeTable(jnp.asarray(j), jnp.asarray(th)), jnp.asarray(4, index))
 
 
 def _np_gradient():
@@ -39,14 +39,15 @@ def _np_gradient():
 
 
 @pytest.mark.parametrize("opt", ["sgd", "adaptive"])
-def test_one_update_matches_numpy(opt):
+def test_one_update_matches_numpy(opt, precision):
     eps = 2.0
     tx = optax.sgd(1.0) if opt == "sgd" else adaptive_step(eps)
     learner = pgpe(abs_linear(F.identity(2)), diag_gaussian_distribution(MU, STD), tx, 0.99)
     assert not learner.needs_steps and learner.gamma == 0.99
     state = learner.init(jax.random.PRNGKey(0))
     assert isinstance(state, PGPEState) and isinstance(state.rho, DiagGaussianRho)
-    new = jax.jit(learner.fit)(state, _dataset())
+    new = jax.jit(learner.fit)(state, _dataset(precision.compute, precision.index))
+    assert new.rho.mu.dtype == precision.compute and state.theta.dtype == precision.compute
     gm, gs = _np_gradient()
     if opt == "adaptive":
         norm = np.sqrt((gm ** 2).sum() + (gs ** 2).sum())
@@ -54,7 +55,8 @@ def test_one_update_matches_numpy(opt):
     got = np.concatenate([np.asarray(new.rho.mu, np.float64) - MU,
                           np.asarray(new.rho.std, np.float64) - STD])
     want = np.concatenate([gm, gs])
-    assert np.linalg.norm(got - want) <= 1e-5 * np.linalg.norm(want)
+    tol = 1e-5 if precision.name == "float32" else 1e-10
+    assert np.linalg.norm(got - want) <= tol * np.linalg.norm(want)
     np.testing.assert_array_equal(new.theta, state.theta)
 
 
@@ -92,3 +94,28 @@ def test_improves_on_one_step_bandit():
         state = iteration(state, key)
     mu = float(state.rho.mu[0])
     assert abs(mu - 2.0) < 0.75, mu
+
+
+def test_all_failing_batch_gives_a_full_step_in_float32_and_almost_none_in_float64(x64):
+    """Every episode at J = -100 exactly: the exact PGPE direction is 0 (b = J). In float32 the
+    baseline-corrected returns J - b are rounding noise, which the adaptive step (eq. 5.2) scales
+    to a full step of length sqrt(eps); in float64 the noise is ~1e-14, lambda hits its 1e-8 floor
+    and the step is (nearly) zero -- the mechanism that kept the flat thesis baselines from
+    learning in float32."""
+    from hrljax import precision
+
+    n, dim, eps = 25, 6, 0.1
+    th = np.random.default_rng(0).normal(size=(n, dim))
+    steps = {}
+    for name in ("float32", "float64", "mixed"):
+        with precision.use(name) as p:
+            learner = pgpe(deterministic_linear(F.identity(dim), 1),
+                           diag_gaussian_distribution(np.zeros(dim), np.ones(dim)), adaptive_step(eps), 0.99)
+            state = learner.init(jax.random.PRNGKey(0))
+            data = Dataset(_empty_steps(), np.asarray(0, p.index),
+                           EpisodeTable(np.full(n, -100.0, p.compute), th.astype(p.compute)), np.asarray(n, p.index))
+            new = jax.jit(learner.fit)(state, data)
+        steps[name] = np.sqrt(sum(np.sum((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)
+                                  for a, b in zip(new.rho, state.rho)))
+    assert abs(steps["float32"] - np.sqrt(eps)) < 1e-6, steps
+    assert steps["float64"] < 1e-5 and steps["mixed"] < 1e-5, steps

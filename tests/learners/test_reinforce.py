@@ -29,7 +29,7 @@ def _returns():
     return np.array([sum(GAMMA ** t * r for t, (_, _, r) in enumerate(ep)) for ep in EPISODES])
 
 
-def _dataset(episodes=EPISODES, da=2):
+def _dataset(episodes=EPISODES, da=2, real=np.float32, index=np.int32, compute=np.float32):
     s, a, r, last = [], [], [], []
     for ep in episodes:
         for k, (si, ai, ri) in enumerate(ep):
@@ -37,11 +37,20 @@ def _dataset(episodes=EPISODES, da=2):
     n = len(s)
     for _ in range(CAP - n):
         s.append([np.nan]), a.append([np.nan] * da), r.append(np.nan), last.append(True)
-    steps = StepBuffer(jnp.asarray(s, jnp.float32), jnp.asarray(a, jnp.float32), jnp.asarray(r, jnp.float32),
-                       jnp.zeros((CAP, 1), jnp.float32), jnp.zeros((CAP,), bool), jnp.asarray(last))
-    J = np.full((E_CAP,), np.nan, np.float32)
+    steps = StepBuffer(jnp.asarray(s, real), jnp.asarray(a, real), jnp.asarray(r, real),
+                       jnp.zeros((CAP, 1), real), jnp.zeros((CAP,), bool), jnp.asarray(last))
+    J = np.full((E_CAP,), np.nan, compute)
     J[:len(episodes)] = _returns()[:len(episodes)]
-    return Dataset(steps, jnp.int32(n), EpisodeTable(jnp.asarray(J), ()), jnp.int32(len(episodes)))
+    return Dataset(steps, jnp.asarray(n, index), EpisodeTable(jnp.asarray(J), ()), jnp.asarray(len(episodes), index))
+
+
+def _data(p):
+    """The dataset in the dtypes of the precision policy ``p``."""
+    return _dataset(real=p.real, index=p.index, compute=p.compute)
+
+
+def _tol(p):
+    return 1e-5 if p.name == "float32" else 1e-10
 
 
 def _np_scores(W, std, s, a):
@@ -60,28 +69,29 @@ def _np_reinforce(W, std):
 
 
 @pytest.mark.parametrize("opt,chunk", [("sgd", 3), ("adaptive", 4096)])
-def test_one_update_matches_numpy(opt, chunk):
+def test_one_update_matches_numpy(opt, chunk, precision):
     eps = 0.5
     tx = optax.sgd(1.0) if opt == "sgd" else adaptive_step(eps)
     learner = reinforce(diag_gaussian(PHI, W0, STD0), tx, GAMMA, chunk=chunk)
     assert learner.needs_steps and learner.gamma == GAMMA
     state = learner.init(jax.random.PRNGKey(0))
     assert isinstance(state, GPOMDPState)
-    new = jax.jit(learner.fit)(state, _dataset())
+    new = jax.jit(learner.fit)(state, _data(precision))
+    assert new.params.W.dtype == precision.compute
     g = _np_reinforce(W0, STD0)
     if opt == "adaptive":
         g = np.sqrt(eps) * g / np.linalg.norm(g)
     got = np.concatenate([(np.asarray(new.params.W, np.float64) - W0).ravel(),
                           np.asarray(new.params.std, np.float64) - STD0])
-    assert np.linalg.norm(got - g) <= 1e-5 * np.linalg.norm(g)
+    assert np.linalg.norm(got - g) <= _tol(precision) * np.linalg.norm(g)
 
 
-def test_any_differentiable_policy_full_covariance():
+def test_any_differentiable_policy_full_covariance(precision):
     """REINFORCE on the fixed-covariance Gaussian: scores Sigma^-1 (a - mu) phi^T by jax.grad."""
     sigma = np.array([[0.5, 0.2], [0.2, 0.8]])
     learner = reinforce(gaussian(PHI, W0, sigma), optax.sgd(1.0), GAMMA)
     state = learner.init(jax.random.PRNGKey(0))
-    new = jax.jit(learner.fit)(state, _dataset())
+    new = jax.jit(learner.fit)(state, _data(precision))
     Si = np.linalg.inv(sigma)
     psi = np.array([sum(np.outer(Si @ (np.asarray(a) - W0.astype(np.float64) @ [1.0, s[0]]), [1.0, s[0]]).ravel()
                         for s, a, _ in ep) for ep in EPISODES])
@@ -89,7 +99,7 @@ def test_any_differentiable_policy_full_covariance():
     b = np.mean(psi ** 2 * J[:, None], 0) / np.mean(psi ** 2, 0)
     g = np.mean(psi * (J[:, None] - b), 0)
     got = (np.asarray(new.params, np.float64) - W0).ravel()
-    assert np.linalg.norm(got - g) <= 1e-5 * np.linalg.norm(g)
+    assert np.linalg.norm(got - g) <= _tol(precision) * np.linalg.norm(g)
 
 
 def test_episode_sums_chunks_with_overlap():

@@ -22,20 +22,26 @@ def _empty_steps():
     return StepBuffer(z, z, jnp.zeros((0,)), z, jnp.zeros((0,), bool), jnp.zeros((0,), bool))
 
 
-def _table(J=J, thetas=THETAS):
-    th = np.full((CAP, thetas.shape[1]), np.nan, np.float32)
-    j = np.full((CAP,), np.nan, np.float32)
+def _table(J=J, thetas=THETAS, dtype=np.float32):
+    th = np.full((CAP, thetas.shape[1]), np.nan, dtype)
+    j = np.full((CAP,), np.nan, dtype)
     th[:len(J)], j[:len(J)] = thetas, J
-    return jnp.asarray(j), jnp.asarray(th), jnp.arange(CAP) < len(J)
+    return jnp.asarray(j), jnp.asarray(th), np.arange(CAP) < len(J)
 
 
-def _dataset(J=J):
-    j, th, _ = _table(J)
-    return Dataset(_empty_steps(), jnp.int32(0), EpisodeTable(j, th), jnp.int32(len(J)))
+def _dataset(J=J, compute=np.float32, index=np.int32):
+    j, th, _ = _table(J, dtype=compute)
+    return Dataset(_empty_steps(), jnp.asarray(0, index), EpisodeTable(j, th), jnp.asarray(len(J), index))
+
+
+def _tol(p):
+    return 1e-5 if p.name == "float32" else 1e-10
 
 
 def _np_eta(J, eps):
-    """eta* in float64: g'(eta) = eps + log m0 - m1/(eta m0) is increasing; bisection on log eta."""
+    """eta* in float64: g'(eta) = eps + log m0 - m1/(eta m0) is increasing; bisection on log eta,
+    200 halvings of a bracket ~30 wide, i.e. down to adjacent doubles: the root of g' to machine
+    precision."""
     J = np.asarray(J, np.float64)
     d = J - J.max()
 
@@ -62,41 +68,46 @@ def _np_reps_update(eps):
     return eta, d, mu, std
 
 
-def test_one_update_matches_numpy():
+def test_one_update_matches_numpy(precision):
     eps = 0.7
     learner = reps(deterministic_linear(F.constant(), 3),
                    diag_gaussian_distribution(MU, STD), eps, 0.99)
     assert not learner.needs_steps
     state = learner.init(jax.random.PRNGKey(0))
     assert isinstance(state, PGPEState) and state.opt_state == ()
-    new = jax.jit(learner.fit)(state, _dataset())
+    new = jax.jit(learner.fit)(state, _dataset(compute=precision.compute, index=precision.index))
+    assert new.rho.mu.dtype == precision.compute
     _, _, mu, std = _np_reps_update(eps)
     np.testing.assert_allclose(new.rho.mu, mu, rtol=1e-5)
     np.testing.assert_allclose(new.rho.std, std, rtol=1e-5)
+    got, want = np.concatenate([new.rho.mu, new.rho.std]), np.concatenate([mu, std])
+    assert np.linalg.norm(got - want) <= _tol(precision) * np.linalg.norm(want)
     np.testing.assert_array_equal(new.theta, state.theta)
 
 
 @pytest.mark.parametrize("eps", [0.05, 1.0, 1.6])
-def test_eta_solves_the_dual_and_weights_meet_the_kl_bound(eps):
-    j, _, mask = _table()
+def test_eta_solves_the_dual_and_weights_meet_the_kl_bound(eps, precision):
+    cd = precision.compute
+    j, _, mask = _table(dtype=cd)
     eta = float(jax.jit(reps_eta, static_argnums=2)(j, mask, eps))
     eta64, d64, _, _ = _np_reps_update(eps)
-    np.testing.assert_allclose(eta, eta64, rtol=1e-5)
+    np.testing.assert_allclose(eta, eta64, rtol=_tol(precision))
+    kl_tol = 1e-4 if precision.name == "float32" else 1e-12
     # g'(eta*) = 0 (interior optimum): eps - KL = 0
-    assert abs(float(reps_dual_grad(jnp.float32(eta), j, mask, eps))) < 1e-4
+    assert abs(float(reps_dual_grad(jnp.asarray(eta, cd), j, mask, eps))) < kl_tol
     # g is minimal at eta*
-    g = lambda e: float(reps_dual(jnp.float32(e), j, mask, eps))
-    assert g(eta) <= min(g(eta * 1.05), g(eta / 1.05)) + 1e-6
+    g = lambda e: float(reps_dual(jnp.asarray(e, cd), j, mask, eps))
+    assert g(eta) <= min(g(eta * 1.05), g(eta / 1.05)) + (1e-6 if precision.name == "float32" else 1e-14)
     d = np.asarray(reps_weights(j, mask, eps), np.float64)
     assert np.all(d[6:] == 0.0)
     p = d[:6] / d[:6].sum()
     kl = float(np.sum(p * np.log(6 * p)))
-    assert kl <= eps + 1e-4 and abs(kl - eps) < 1e-4
-    np.testing.assert_allclose(d[:6], d64, rtol=1e-5)
+    assert kl <= eps + kl_tol and abs(kl - eps) < kl_tol
+    np.testing.assert_allclose(d[:6], d64, rtol=_tol(precision))
 
 
-def test_eta_at_the_bound_when_the_kl_cannot_be_reached():
-    j, _, mask = _table()
+def test_eta_at_the_bound_when_the_kl_cannot_be_reached(precision):
+    j, _, mask = _table(dtype=precision.compute)
     eps = 2.0  # > log 6: even the greedy one-hot weights have KL = log 6 < eps
 
     @jax.jit
@@ -106,7 +117,8 @@ def test_eta_at_the_bound_when_the_kl_cannot_be_reached():
                 reps_weights(jnp.full((CAP,), -2.0), mask, 1.0))
 
     eta, gp, d, d_eq = solve(j, mask)
-    assert float(eta) == np.float32(ETA_MIN)
+    assert float(eta) == np.float32(ETA_MIN) == 2.0 ** -23  # the same bound in every precision
+    assert eta.dtype == precision.compute
     assert float(gp) >= 0.0
     np.testing.assert_array_equal(d, np.eye(CAP)[1])  # all the weight on the best episode
     # equal returns: uniform weights

@@ -50,28 +50,35 @@ def _learner(kind, features=3, n_actions=2, policy=None, lr=ALPHA, trace="replac
                             compare="next" if kind == "watkins" else "current")
 
 
-def _rows(transitions, obs_dim=1):
+def _rows(transitions, obs_dim=1, real=np.float32, index=np.int32):
     s, a, r, sn, ab, la = zip(*transitions)
-    f = lambda x: jnp.asarray(np.asarray(x, np.float32).reshape(len(transitions), obs_dim))
-    return StepBuffer(f(s), jnp.asarray(np.asarray(a, np.int32).reshape(-1, 1)), jnp.asarray(r, jnp.float32),
+    f = lambda x: jnp.asarray(np.asarray(x, real).reshape(len(transitions), obs_dim))
+    return StepBuffer(f(s), jnp.asarray(np.asarray(a, index).reshape(-1, 1)), jnp.asarray(r, real),
                       f(sn), jnp.asarray(ab), jnp.asarray(la))
 
 
-def _data(transitions, obs_dim=1):
+def _data(transitions, obs_dim=1, p=None):
+    """The transitions as a dataset, in the dtypes of the precision policy ``p`` (default float32)."""
+    real, index = (np.float32, np.int32) if p is None else (p.real, p.index)
     n = len(transitions)
-    return Dataset(_rows(transitions, obs_dim), jnp.int32(n), EpisodeTable(jnp.zeros((n,)), ()),
-                   jnp.int32(sum(t[5] for t in transitions)))
+    return Dataset(_rows(transitions, obs_dim, real, index), jnp.asarray(n, index),
+                   EpisodeTable(jnp.zeros((n,), real), ()), jnp.asarray(sum(t[5] for t in transitions), index))
+
+
+def _rel(got, want):
+    got, want = np.ravel(np.asarray(got, np.float64)), np.ravel(want)
+    return np.linalg.norm(got - want) / np.linalg.norm(want)
 
 
 def _with_q(state, Q):
-    return state._replace(W=jnp.asarray(Q).T)  # W [action, state]
+    return state._replace(W=jnp.asarray(Q, state.W.dtype).T)  # W [action, state], in the learner's dtype
 
 
 @pytest.mark.parametrize("kind", ["q", "sarsa", "watkins", "watkins_current"])
-def test_hand_computed_chain_one_transition_per_fit(kind):
+def test_hand_computed_chain_one_transition_per_fit(kind, precision):
     learner = _learner(kind)
     assert learner.needs_steps
-    one_row = [_data([tr]) for tr in CHAIN]
+    one_row = [_data([tr], p=precision) for tr in CHAIN]
 
     @jax.jit
     def run(key, one_row, all_rows):
@@ -83,8 +90,9 @@ def test_hand_computed_chain_one_transition_per_fit(kind):
         state4 = learner.fit(start, all_rows)  # one fit over the 4 rows
         return after, state4, learner.episode_start(state, key)
 
-    after, state4, cleared = run(jax.random.PRNGKey(0), one_row, _data(CHAIN))
+    after, state4, cleared = run(jax.random.PRNGKey(0), one_row, _data(CHAIN, p=precision))
     state = after[-1]
+    assert state.W.dtype == precision.compute and state.count.dtype == precision.index
     if kind == "sarsa":  # waiting for a' after the first transition: nothing updated yet
         np.testing.assert_array_equal(after[0].W, Q0.T)
         assert bool(after[0].held.valid) and int(after[0].count) == 0
@@ -95,13 +103,20 @@ def test_hand_computed_chain_one_transition_per_fit(kind):
     np.testing.assert_allclose(state4.W, state.W, rtol=1e-6, atol=1e-7)
     # traces are cleared at the own episode start
     assert np.all(np.asarray(cleared.e) == 0.0) and not bool(cleared.held.valid)
+    want = _np_td(kind, Q0.T, CHAIN, lambda s: np.eye(3)[s], "replacing")  # the float64 reference
+    tol = 1e-6 if precision.name == "float32" else 1e-10
+    assert _rel(state.W, want) <= tol and _rel(state4.W, want) <= tol
 
 
-def test_sarsa_truncated_episode_end_draws_a_next_from_the_policy():
+def test_sarsa_truncated_episode_end_draws_a_next_from_the_policy(precision):
     learner = _learner("sarsa")  # greedy policy: a' = argmax Q(1, .) = 1
-    state = jax.jit(lambda k, d: learner.fit(_with_q(learner.init(k), Q0), d))(
-        jax.random.PRNGKey(0), _data([(0, 1, 0.0, 1, False, True)]))
+    Q = jnp.asarray(Q0, precision.compute)
+    state = jax.jit(lambda k, d: learner.fit(_with_q(learner.init(k), Q), d))(
+        jax.random.PRNGKey(0), _data([(0, 1, 0.0, 1, False, True)], p=precision))
     np.testing.assert_allclose(np.asarray(state.W).T[0, 1], 0.1 + ALPHA * (GAMMA * 0.4 - 0.1), rtol=1e-6)
+    q = Q0.astype(np.float64)
+    want = q[0, 1] + ALPHA * (GAMMA * q[1, 1] - q[0, 1])
+    assert abs(float(state.W[1, 0]) - want) <= (1e-6 if precision.name == "float32" else 1e-10) * want
     assert not bool(state.held.valid)
 
 
@@ -126,12 +141,13 @@ def _np_td(kind, W, transitions, phi, trace):
         if kind == "sarsa":
             e *= GAMMA * LAM
         elif not ab:
-            e = e * GAMMA * LAM if qn[a_next] >= qn.max() else np.zeros_like(e)
+            greedy = qn[a_next] >= qn.max() if kind == "watkins" else a == np.argmax(qn)
+            e = e * GAMMA * LAM if greedy else np.zeros_like(e)
     return W
 
 
 @pytest.mark.parametrize("kind,trace", [("q", "replacing"), ("sarsa", "accumulating"), ("watkins", "replacing")])
-def test_linear_features_match_numpy(kind, trace):
+def test_linear_features_match_numpy(kind, trace, precision):
     """Q(s, a) = W[a] . phi(s) with 2 tilings over a 1-D state, 3 actions, a random episode."""
     feats = F.tiles([0.0], [1.0], [4], n_tilings=2)
     rng = np.random.default_rng(0)
@@ -141,11 +157,13 @@ def test_linear_features_match_numpy(kind, trace):
     W0 = rng.normal(size=(3, feats.n_features)).astype(np.float32)
     learner = _learner(kind, features=feats, n_actions=3, trace=trace)
     out = jax.jit(lambda k, W, d: learner.fit(learner.init(k)._replace(W=W), d))(
-        jax.random.PRNGKey(0), jnp.asarray(W0), _data(tr))
-    phis = np.asarray(jax.jit(jax.vmap(feats.apply))(jnp.asarray(s[:, None], jnp.float32)), np.float64)
+        jax.random.PRNGKey(0), jnp.asarray(W0, precision.compute), _data(tr, p=precision))
+    phis = np.asarray(jax.jit(jax.vmap(feats.apply))(jnp.asarray(s[:, None], precision.real)), np.float64)
     lookup = {float(x): p for x, p in zip(s, phis)}
     want = _np_td(kind, W0, tr, lambda x: lookup[float(x)], trace)
     np.testing.assert_allclose(out.W, want, rtol=1e-5, atol=1e-6)
+    assert out.W.dtype == precision.compute
+    assert _rel(out.W, want) <= (1e-6 if precision.name == "float32" else 1e-10)
 
 
 def test_td_update_is_the_tabular_rule():
