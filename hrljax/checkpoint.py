@@ -19,6 +19,12 @@ saying what is wrong and what to do; it never writes.
 
 ``write_npz`` writes an ``.npz`` whose bytes depend only on its arrays (fixed zip timestamps),
 so two runs that computed the same arrays produce byte-identical files.
+
+Every leaf is stored in its own dtype — whatever the run's precision policy made it (float32 or
+float64 floats, 32- or 64-bit integers, bools, PRNG key data) — and loaded back in it: a leaf whose
+dtype differs from the manifest's or from the template's is refused. Callers record the precision
+policy in ``settings`` (the experiments do), so a resume in another precision is refused before
+any array is read.
 """
 from __future__ import annotations
 

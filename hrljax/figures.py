@@ -54,7 +54,7 @@ def trajectory_figure(trajectories: np.ndarray, points: Sequence[int], field: fl
     0 = before learning), each episode a line from its start (dot) to its end (cross).
     """
     plt = _plt()
-    trajectories = np.asarray(trajectories, np.float64)
+    trajectories = np.asarray(trajectories, dtype=float)
     n = len(points)
     cols = min(n, 4)
     rows = int(np.ceil(n / cols)) if n else 1
@@ -84,7 +84,7 @@ def trajectory_figure(trajectories: np.ndarray, points: Sequence[int], field: fl
 def mean_fit_path(fits: np.ndarray) -> np.ndarray:
     """``[experiments, fits, d]`` NaN-padded -> ``[fits, d]``: mean over the experiments that have
     that fit (the thesis NaN-pads the histories to equal length and averages)."""
-    fits = np.asarray(fits, np.float64)
+    fits = np.asarray(fits, dtype=float)
     if fits.size == 0:
         return np.zeros((0, fits.shape[-1] if fits.ndim == 3 else 0))
     count = np.sum(np.isfinite(fits), axis=0)

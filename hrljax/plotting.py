@@ -40,7 +40,7 @@ def mean_and_ci(values: np.ndarray, confidence: float = 0.95):
 
     With one experiment the half-width is 0. Rows containing NaN/inf are excluded.
     """
-    values = np.asarray(values, np.float64)
+    values = np.asarray(values, dtype=float)
     keep = np.all(np.isfinite(values), axis=1)
     values = values[keep]
     n = values.shape[0]

@@ -154,3 +154,28 @@ def test_write_npz_bytes_depend_only_on_the_arrays(tmp_path):
     assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
     with np.load(tmp_path / "a.npz") as z:
         np.testing.assert_array_equal(z["J"], arrays["J"])
+
+
+def tree_in(real, index):
+    """The tree of a run in a precision: ``real`` / ``index`` leaves next to uint32 key data and bools."""
+    return Outer(
+        blocks={"high": Inner(jnp.arange(6, dtype=real).reshape(3, 2), jnp.full((3,), 40.0, real)),
+                "low": (jnp.array([True, False, True]), jnp.zeros((3, 0, 1), real)),
+                "count": jnp.array([1, 2, 3], index)},
+        key=jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(0), i))(jnp.arange(3, dtype=jnp.uint32)),
+        t=np.int64(7),
+    )
+
+
+def test_64_bit_leaves_round_trip_and_a_32_bit_template_refuses_them(tmp_path, x64):
+    tree64 = tree_in(jnp.float64, jnp.int64)
+    settings64 = {**SETTINGS, "precision": "float64"}
+    prefix = save(tmp_path, tree64, settings=settings64)
+    dtypes = {leaf["key"]: leaf["dtype"] for leaf in read_manifest(prefix)["leaves"]}
+    assert dtypes[".blocks['high'].W"] == "float64" and dtypes[".blocks['count']"] == "int64"
+    ck = load_checkpoint(prefix, template=tree64, campaign="h-pgpe-small", settings=settings64)
+    assert_trees_equal(ck.tree, tree64)
+    with pytest.raises(CheckpointError, match=r"other settings \(precision: checkpoint 'float64', now 'float32'\)"):
+        load_checkpoint(prefix, tree64, settings={**SETTINGS, "precision": "float32"})
+    with pytest.raises(CheckpointError, match=r"is int64\[3\], this program expects int32\[3\]"):
+        load_checkpoint(prefix, tree_in(jnp.float32, jnp.int32))  # a 32-bit program's state

@@ -11,6 +11,11 @@ computes ``last = (t >= horizon) | absorbing``. ``state`` and ``params`` are pyt
 (NamedTuples of arrays), so both functions are ``jit``/``vmap`` compatible; everything that
 changes the *structure* of the computation (conventions, number of sub-steps, ...) is closed over
 as a static Python value when the environment is built.
+
+**Dtypes.** ``default_params`` keeps numbers as numpy floats; :func:`hrljax.compile_diagram` casts
+them to the policy's real dtype, and ``reset`` / ``step`` read :func:`hrljax.precision.real_dtype`
+while they are traced: the state, observation and reward are in that dtype (``float32`` outside
+any precision policy).
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ class Environment(NamedTuple):
       name: human-readable name, e.g. ``"ship_steering/small/nautical"``.
       reset: ``reset(key, params) -> (obs, state)``.
       step: ``step(key, state, action, params) -> (obs, state, reward, absorbing)``; no
-        auto-reset; ``reward`` is a float32 scalar, ``absorbing`` a bool scalar.
+        auto-reset; ``reward`` is a scalar, ``absorbing`` a bool scalar.
       default_params: a pytree (NamedTuple) of the environment's parameters.
       obs_shape: shape of one observation (static tuple).
       action_shape: shape of one action (static tuple).

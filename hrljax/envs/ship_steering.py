@@ -51,10 +51,17 @@ start                   nautical (0,0,0,0);         x,y ~ U[0,F], theta ~ U[-pi,
 horizon / gamma         5000 / 0.99                 5000 / 0.99
 ======================  ==========================  ====================================
 
-\* ``pi/2-`` is the largest float32 below pi/2: ``float32(pi/2)`` rounds up, so ``cos`` of it
-is ``-4.4e-8`` and the robotics ship, which starts on the ``x = 0`` border, would leave the field
-on its very first sub-step; mushroom-rl's float64 ``np.pi / 2`` rounds down (``cos = +6e-17``)
-and the ship stays inside. The nautical start ``theta = 0`` has ``sin = 0`` exactly.
+\* ``pi/2-`` is the largest number of the real dtype (:func:`hrljax.precision.real_dtype`) whose
+``cos`` is positive, i.e. the one closest to pi/2 from below: in float32, ``float32(pi/2)`` rounds
+*up*, so ``cos`` of it is ``-4.4e-8`` and the robotics ship, which starts on the ``x = 0`` border,
+would leave the field on its very first sub-step; its float32 start is therefore the next float32
+below. In float64, ``np.pi / 2`` already rounds down (``cos = +6e-17``, as in mushroom-rl) and is
+the start itself. The nautical start ``theta = 0`` has ``sin = 0`` exactly.
+
+**Dtypes.** The parameters are kept as numpy floats when the environment is built; ``reset`` and
+``step`` cast them, and compute the state, observation and reward, in the real dtype of the
+precision policy in force while they are traced (:mod:`hrljax.precision`; ``float32`` outside any
+policy). ``absorbing`` is a bool.
 
 The environment neither counts time nor resets itself; the runner computes
 ``last = (t >= horizon) | absorbing``.
@@ -69,6 +76,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hrljax.envs.base import Environment
+from hrljax.precision import cast_floats, real_dtype
 
 Array = jax.Array
 
@@ -77,13 +85,13 @@ _CONVENTIONS = ("nautical", "robotics")
 
 
 class ShipState(NamedTuple):
-    """Environment state: ``pos = (x, y, theta, theta_dot)``, float32 ``[4]``."""
+    """Environment state: ``pos = (x, y, theta, theta_dot)``, ``[4]`` in the real dtype."""
 
     pos: Array
 
 
 class ShipSteeringParams(NamedTuple):
-    """Numeric parameters of ship steering (float32 pytree leaves)."""
+    """Numeric parameters of ship steering (floating leaves; cast to the real dtype where used)."""
 
     field_size: Array  # F, scalar
     gate_start: Array  # G_s, [2]
@@ -122,22 +130,35 @@ def through_gate(start: Array, end: Array, gate_start: Array, gate_end: Array) -
     return nonzero & (u >= 0) & (u <= 1) & (t >= 0) & (t <= 1)
 
 
+def start_heading(dtype) -> np.generic:
+    """The largest ``dtype`` number ``<= pi/2`` whose cosine is positive (the robotics small start).
+
+    ``dtype(pi/2)`` rounds to the nearest number, which lies above pi/2 in float32 (``cos < 0``)
+    and below it in float64 (``cos = +6e-17``); step down until the cosine is positive.
+    """
+    t = np.dtype(dtype).type
+    v = t(np.pi / 2)
+    while math.cos(float(v)) <= 0.0:
+        v = np.nextafter(v, t(0))
+    return v
+
+
 def _params(domain: str, hard: bool) -> ShipSteeringParams:
-    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    f = lambda v: np.asarray(v, dtype=float)  # noqa: E731 - cast to the real dtype in reset/step
     if domain == "small":
         field, gs, ge = 150.0, (100.0, 120.0), (120.0, 100.0)
     else:
         field, gs, ge = 1000.0, (350.0, 400.0), (450.0, 400.0)
     return ShipSteeringParams(
-        field_size=f32(field),
-        gate_start=f32(gs),
-        gate_end=f32(ge),
-        v=f32(3.0),
-        T=f32(5.0),
-        dt=f32(0.2),
-        r_max=f32(math.pi / 12),
-        out_reward=f32(-100.0 if hard else -10000.0),
-        gate_reward=f32(0.0 if hard else 100.0),
+        field_size=f(field),
+        gate_start=f(gs),
+        gate_end=f(ge),
+        v=f(3.0),
+        T=f(5.0),
+        dt=f(0.2),
+        r_max=f(math.pi / 12),
+        out_reward=f(-100.0 if hard else -10000.0),
+        gate_reward=f(0.0 if hard else 100.0),
     )
 
 
@@ -163,7 +184,7 @@ def ship_steering(
 
     Returns:
       An :class:`~hrljax.envs.base.Environment`; observation = the 4-D ship state
-      ``(x, y, theta, theta_dot)``, action float32 ``[1]``.
+      ``(x, y, theta, theta_dot)``, action ``[1]``, both in the real dtype.
     """
     if domain not in _DOMAINS:
         raise ValueError(
@@ -181,21 +202,22 @@ def ship_steering(
         raise ValueError(f"ship_steering: n_steps_action must be >= 1, got {n_steps_action}.")
     nautical = convention == "nautical"
     small = domain == "small"
-    # float32(pi/2) rounds *up* (cos < 0), which would push the robotics small-domain ship, which
-    # starts on the x = 0 border, out of the field on its first sub-step. mushroom-rl's float64
-    # np.pi/2 rounds down (cos = +6e-17): use the largest float32 below pi/2 to keep that sign.
-    start_theta = 0.0 if nautical else float(np.nextafter(np.float32(np.pi / 2), np.float32(0)))
 
     def reset(key: Array, params: ShipSteeringParams):
+        real = real_dtype()
+        params = cast_floats(params, real)
         if small:
-            pos = jnp.array([0.0, 0.0, start_theta, 0.0], jnp.float32)
+            # the real dtype's pi/2 may round up (cos < 0), which would push the robotics ship, which
+            # starts on the x = 0 border, out of the field on its first sub-step: see start_heading
+            start_theta = 0.0 if nautical else float(start_heading(real))
+            pos = jnp.array([0.0, 0.0, start_theta, 0.0], real)
         else:
-            f = jnp.asarray(params.field_size, jnp.float32)
-            zero, pi = jnp.zeros((), jnp.float32), jnp.asarray(jnp.pi, jnp.float32)
+            f = jnp.asarray(params.field_size, real)
+            zero, pi = jnp.zeros((), real), jnp.asarray(jnp.pi, real)
             lo = jnp.stack([zero, zero, -pi, -params.r_max])
             hi = jnp.stack([f, f, pi, params.r_max])
-            u = jax.random.uniform(key, (4,), jnp.float32)
-            pos = (lo + u * (hi - lo)).astype(jnp.float32)
+            u = jax.random.uniform(key, (4,), real)
+            pos = (lo + u * (hi - lo)).astype(real)
         return pos, ShipState(pos=pos)
 
     def substep(r, p, carry):
@@ -225,16 +247,17 @@ def ship_steering(
         sub_reward = jnp.where(out, p.out_reward, jnp.where(gate, p.gate_reward, -1.0))
         run = ~absorbing  # sub-steps after an absorbing one do not execute
         pos = jnp.where(run, jnp.stack([sx, sy, nth, nthd]), pos)
-        reward = jnp.where(run, sub_reward, reward).astype(jnp.float32)
+        reward = jnp.where(run, sub_reward, reward).astype(reward.dtype)
         absorbing = absorbing | (out | gate)
         return pos, reward, absorbing
 
     def step(key: Array, state: ShipState, action: Array, params: ShipSteeringParams):
         del key  # deterministic dynamics
-        p = params
-        r = jnp.clip(jnp.reshape(action, (-1,))[0].astype(jnp.float32), -p.r_max, p.r_max)
+        real = real_dtype()
+        p = cast_floats(params, real)
+        r = jnp.clip(jnp.reshape(action, (-1,))[0].astype(real), -p.r_max, p.r_max)
         # *_like: the initial carry must vary like the inputs (e.g. inside shard_map).
-        carry = (state.pos.astype(jnp.float32), jnp.full_like(r, -1.0),
+        carry = (state.pos.astype(real), jnp.full_like(r, -1.0),
                  jnp.zeros_like(r, dtype=jnp.bool_))
         # A (non-unrolled) loop on purpose: its carry is materialised once per sub-step. With a
         # Python-unrolled loop XLA:CPU fuses the whole 3-sub-step chain into every consumer of

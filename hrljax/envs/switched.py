@@ -14,7 +14,8 @@ needs ``k < 0``, mode 1 ``k > 0``), but one per mode does: the smallest example 
 switches between two controllers. ``J`` lies in ``[-x_max^2 / (1 - gamma), 0]``.
 
 Like every hrljax environment it neither counts time nor resets itself (see
-:mod:`hrljax.envs.base`).
+:mod:`hrljax.envs.base`). The state, observation and reward are in the real dtype of the precision
+policy in force while ``reset`` / ``step`` are traced (:mod:`hrljax.precision`).
 """
 from __future__ import annotations
 
@@ -22,8 +23,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hrljax.envs.base import Environment
+from hrljax.precision import real_dtype
 
 
 class SwitchedParams(NamedTuple):
@@ -32,7 +35,7 @@ class SwitchedParams(NamedTuple):
 
 
 class SwitchedState(NamedTuple):
-    x: jax.Array  # float32 scalar
+    x: jax.Array  # scalar, real dtype
 
 
 def switched_integrator(horizon: int = 40, dt: float = 0.1, u_max: float = 4.0, x_max: float = 3.0,
@@ -43,15 +46,17 @@ def switched_integrator(horizon: int = 40, dt: float = 0.1, u_max: float = 4.0, 
     dt, u_max, x_max, tol = float(dt), float(u_max), float(x_max), float(tol)
 
     def reset(key, params):
-        x = jax.random.uniform(key, (), jnp.float32, params.x0_low, params.x0_high)
+        real = real_dtype()
+        x = jax.random.uniform(key, (), real, jnp.asarray(params.x0_low, real), jnp.asarray(params.x0_high, real))
         return jnp.reshape(x, (1,)), SwitchedState(x)
 
     def step(key, state, action, params):
         del key, params
-        u = jnp.clip(jnp.ravel(action)[0].astype(jnp.float32), -u_max, u_max)
-        b = jnp.where(state.x < 0.0, 1.0, -1.0)
+        real = real_dtype()
+        u = jnp.clip(jnp.ravel(action)[0].astype(real), -u_max, u_max)
+        b = jnp.where(state.x < 0.0, 1.0, -1.0).astype(real)
         x = jnp.clip(state.x + dt * b * u, -x_max, x_max)
         return jnp.reshape(x, (1,)), SwitchedState(x), -jnp.square(x), jnp.abs(x) < tol
 
-    params = SwitchedParams(jnp.float32(x0_low), jnp.float32(x0_high))
+    params = SwitchedParams(np.asarray(x0_low, dtype=float), np.asarray(x0_high, dtype=float))
     return Environment("switched_integrator", reset, step, params, (1,), (1,), int(horizon), float(gamma))

@@ -1,8 +1,14 @@
 """Command line of ``scripts/ship_steering.py``: one campaign of the thesis, results as data.
 
-Writes ``OUT/<algorithm>-<domain>/``: ``metrics.npz`` (``J``, ``L``: ``[experiments, epochs+1]``),
-``summary.json``, ``J.png``, ``L.png`` and ``diagram.png``. Bad arguments exit with status 2 and
-one line on stderr, before anything is written; the output directory appears only when complete.
+Writes ``OUT/<algorithm>-<domain>/``: ``metrics.npz`` (``J``, ``L``: ``[experiments, epochs+1]``,
+in the run's real dtype), ``summary.json`` (settings, timings, mean curves, the precision policy and
+the ``jax`` / ``jaxlib`` versions), ``J.png``, ``L.png`` and ``diagram.png``. Bad arguments exit
+with status 2 and one line on stderr, before anything is written; the output directory appears
+only when complete.
+
+``--precision`` chooses the precision policy (:mod:`hrljax.precision`; default
+:data:`hrljax.experiments.presets.DEFAULT_PRECISION`). When it needs 64-bit dtypes the command
+line switches JAX's x64 mode on right after reading its arguments, before any array exists.
 """
 from __future__ import annotations
 
@@ -18,8 +24,9 @@ import numpy as np
 
 from hrljax import _xla_flags
 from hrljax.checkpoint import write_npz
-from hrljax.experiments.presets import PRESETS
+from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
+from hrljax.precision import PRECISIONS, get_precision
 
 
 class _Parser(argparse.ArgumentParser):
@@ -31,6 +38,35 @@ class _Parser(argparse.ArgumentParser):
 def _usage_error(prog: str, message: str):
     sys.stderr.write(f"{prog}: error: {message}\n")
     raise SystemExit(2)
+
+
+def add_precision_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--precision", default=DEFAULT_PRECISION, metavar="NAME",
+                   help=f"precision policy, one of {', '.join(PRECISIONS)}: float32 = everything 32-bit; float64 = "
+                   "everything 64-bit, as the thesis's numpy code; mixed = env, features and policies 32-bit, the "
+                   f"learners' parameters and statistics 64-bit (default {DEFAULT_PRECISION}). A 64-bit choice switches "
+                   "JAX's x64 mode on")
+
+
+def check_precision_argument(name: str, prog: str) -> None:
+    if name not in PRECISIONS:
+        _usage_error(prog, f"unknown --precision {name!r}; choose one of {', '.join(PRECISIONS)}")
+
+
+def enable_precision(name: str) -> None:
+    """Switch JAX's x64 mode on when the policy ``name`` needs it (call before creating any array)."""
+    if get_precision(name).needs_x64:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+
+
+def versions() -> dict:
+    """The ``jax`` and ``jaxlib`` versions (bit-for-bit claims hold per XLA version)."""
+    import jax
+    import jaxlib
+
+    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__}
 
 
 def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
@@ -53,6 +89,7 @@ def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
                    help="env episodes per learning run (default: the thesis protocol for the algorithm)")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="env episodes per evaluation run (default: the thesis protocol for the algorithm)")
+    add_precision_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return p
 
@@ -64,6 +101,7 @@ def _check(args, prog):
         _usage_error(prog, f"unknown --domain {args.domain!r}; choose one of {', '.join(DOMAINS)}")
     if args.preset not in PRESETS:
         _usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+    check_precision_argument(args.precision, prog)
     if args.experiments < 1:
         _usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
     if args.epochs < 0:
@@ -98,7 +136,9 @@ def save_results(res, exp, args, target: str) -> None:
     parent = os.path.dirname(os.path.abspath(target))
     tmp = tempfile.mkdtemp(prefix=".tmp-", dir=parent)
     try:
-        write_npz(os.path.join(tmp, "metrics.npz"), {"J": res.J.astype(np.float32), "L": res.L.astype(np.float32)})
+        precision = get_precision(getattr(res, "precision", None) or exp.precision)
+        real = np.dtype(precision.real)
+        write_npz(os.path.join(tmp, "metrics.npz"), {"J": res.J.astype(real), "L": res.L.astype(real)})
         finite = np.all(np.isfinite(res.J), axis=1) & np.all(np.isfinite(res.L), axis=1)
         if getattr(res, "diverged", None) is not None:  # NaN/inf parameters, even where J stayed finite
             finite &= ~np.asarray(res.diverged, bool)
@@ -110,6 +150,7 @@ def save_results(res, exp, args, target: str) -> None:
             "epochs": args.epochs, "seed": args.seed,
             "learn_episodes": args.learn_episodes or exp.learn_episodes,
             "eval_episodes": args.eval_episodes or exp.eval_episodes,
+            "precision": precision.name, **versions(),
             "wall_s": round(res.wall_s, 3), "compile_s": round(res.compile_s, 3),
             "lane_steps": int(res.lane_steps),
             "lane_steps_per_s": round(res.lane_steps / max(res.wall_s - res.compile_s, 1e-9), 1),
@@ -140,8 +181,9 @@ def save_results(res, exp, args, target: str) -> None:
 def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -> int:
     args = build_parser(prog).parse_args(argv)
     _check(args, prog)
+    enable_precision(args.precision)  # first, before any array is created
     try:  # building the diagram checks the combination (no compilation yet)
-        exp = experiment(args.algorithm, args.domain, args.preset)
+        exp = experiment(args.algorithm, args.domain, args.preset, args.precision)
     except ValueError as err:
         _usage_error(prog, str(err).splitlines()[0])
     created = _writable_parent(args.out, prog)

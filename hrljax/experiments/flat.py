@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
+import numpy as np
 
 from hrljax.blocks.control import control_block
 from hrljax.diagram import Diagram
@@ -31,6 +31,7 @@ from hrljax.experiments.ship_steering import Experiment
 from hrljax.features import Features, tiles
 from hrljax.learners import adaptive_step, gpomdp, pgpe, reps, rwr
 from hrljax.policies import deterministic_linear, diag_gaussian
+from hrljax.precision import PrecisionLike, get_precision
 
 FLAT = ("gpomdp", "pgpe", "reps", "rwr")
 FLAT_DOMAINS = ("small",)
@@ -45,27 +46,29 @@ def flat_features() -> Features:
 
 def flat(algorithm: str = "gpomdp", domain: str = "small", preset: str | Preset = "thesis",
          n_episodes_per_fit: int | None = None, eval_episodes: int | None = None,
-         learn_episodes: int = LEARN_EPISODES) -> Experiment:
+         learn_episodes: int = LEARN_EPISODES, precision: PrecisionLike = None) -> Experiment:
     """The thesis's flat baseline ``algorithm`` in ``FLAT`` on ``domain`` (spec §11.2).
 
     ``n_episodes_per_fit``, ``eval_episodes`` and ``learn_episodes`` override the thesis values
-    (40/40 for GPOMDP, 20/20 otherwise; 200) — for quick tests only.
+    (40/40 for GPOMDP, 20/20 otherwise; 200) — for quick tests only. ``precision``: the policy
+    the diagram is compiled with (see :func:`hrljax.experiments.ship_steering.hierarchical`).
     """
     if algorithm not in FLAT:
         raise ValueError(f"unknown flat algorithm {algorithm!r}; choose one of {FLAT}")
     if domain not in FLAT_DOMAINS:
         raise ValueError(f"the thesis has flat baselines only on {FLAT_DOMAINS}, got domain {domain!r}")
     p = get_preset(preset) if isinstance(preset, str) else preset
+    precision = get_precision(precision)
     env = ship_steering(domain, convention=p.convention)
     phi = flat_features()
     if algorithm == "gpomdp":
-        policy = diag_gaussian(phi, jnp.zeros((1, phi.n_features)), 0.03)
+        policy = diag_gaussian(phi, np.zeros((1, phi.n_features)), 0.03)
         learner = gpomdp(policy, adaptive_step(1e-5), GAMMA, aliasing=p.gpomdp_aliasing,
                          max_episode_steps=env.horizon)
         fit_every, n_eval = 40, 40
     else:
         policy = deterministic_linear(phi, 1)
-        dist = diag_gaussian_distribution(jnp.zeros(phi.n_features), 0.4)
+        dist = diag_gaussian_distribution(np.zeros(phi.n_features), 0.4)
         if algorithm == "pgpe":
             learner = pgpe(policy, dist, adaptive_step(1.5), GAMMA)
         elif algorithm == "reps":
@@ -80,4 +83,4 @@ def flat(algorithm: str = "gpomdp", domain: str = "small", preset: str | Preset 
     agent = control_block("agent", learner, horizon=env.horizon, n_episodes_per_fit=fit_every)
     dg = Diagram(f"flat-{algorithm}-{domain}")
     dg.add(agent, inputs=[Diagram.STATE], reward=Diagram.REWARD)
-    return Experiment(algorithm, domain, p.name, dg, env, learn_episodes, n_eval)
+    return Experiment(algorithm, domain, p.name, dg, env, learn_episodes, n_eval, precision=precision)

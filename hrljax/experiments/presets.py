@@ -5,10 +5,18 @@ reversed-discount reward accumulator, a high-level gamma of 0.99, the aliased GP
 and the nautical heading convention. ``CORRECTED`` keeps the same experiment but uses the
 forward-discounted accumulator with a high-level gamma of 1 (so the high-level return equals the
 env's discounted return) and the textbook GPOMDP estimator.
+
+``DEFAULT_PRECISION`` is the precision policy (:mod:`hrljax.precision`) that the command lines
+(``scripts/ship_steering.py``, ``scripts/reproduce_thesis.py``) use for both presets when
+``--precision`` is not given; the thesis's code computed in numpy float64. The library's
+builders (:func:`hrljax.experiments.experiment`, ...) take ``precision=`` themselves and default
+to :func:`hrljax.compile_diagram`'s default, which needs no x64 mode.
 """
 from __future__ import annotations
 
 from typing import NamedTuple
+
+from hrljax.precision import FLOAT64
 
 
 class Preset(NamedTuple):
@@ -23,6 +31,9 @@ THESIS = Preset("thesis", reward_formula="thesis", high_gamma=0.99, gpomdp_alias
 CORRECTED = Preset("corrected", reward_formula="discounted", high_gamma=1.0, gpomdp_aliasing=False,
                    convention="nautical")
 PRESETS = {p.name: p for p in (THESIS, CORRECTED)}
+
+# The command lines' precision policy when --precision is not given (a name of hrljax.precision.PRECISIONS).
+DEFAULT_PRECISION = FLOAT64.name
 
 
 def get_preset(name: str) -> Preset:

@@ -20,6 +20,13 @@ block's ``learner``) and the run's ``J``/``L`` of every experiment are checked; 
 a NaN/inf anywhere (or a NaN/inf return in a learning episode) is marked in ``Results.diverged`` from then on. The lanes are independent under
 ``vmap``, so the others carry on unchanged; a diverged experiment still runs (masked lanes would
 change nothing for the others) and callers exclude its rows from the means.
+
+**Precision.** The runner compiles the diagram with the experiment's precision policy
+(``Experiment.precision``, :mod:`hrljax.precision`). The host-side results follow it: ``J``, ``L``,
+the trajectories and the recorded fits are numpy arrays of the policy's real dtype, recorded
+indices of its index dtype; the lane-step count is a Python int and the wall time a Python float.
+The policy's name is part of the checkpoint settings, so a run never resumes from a checkpoint
+computed in another precision.
 """
 from __future__ import annotations
 
@@ -39,6 +46,7 @@ from hrljax.blocks.base import restore_data, strip_data
 from hrljax.checkpoint import CheckpointError, load_checkpoint, read_manifest, remove_checkpoint, save_checkpoint
 from hrljax.compile import compile_diagram
 from hrljax.experiments.ship_steering import Experiment
+from hrljax.precision import Precision
 from hrljax.run import Recording, Runner
 from hrljax.schedule import SHRINK_SIZES, Plan, ScheduleRunner, sync_points
 
@@ -46,7 +54,8 @@ THESIS_TRAJECTORY_POINTS = (0, 3, 12, 24)
 
 
 class Results(NamedTuple):
-    """``J``, ``L``: float arrays ``[experiments, epochs + 1]`` (point 0 before any learning).
+    """``J``, ``L``: arrays ``[experiments, epochs + 1]`` (point 0 before any learning) of the run's
+    real dtype.
 
     ``diverged``: bool ``[experiments]``, True for an experiment whose parameters or returns
     became NaN/inf. ``records``: ``None`` or a dict with ``trajectory_points`` (the evaluation
@@ -54,6 +63,7 @@ class Results(NamedTuple):
     ``trajectory_experiments`` (local indices) and, per recorded block, ``fits/<name>``
     ``[experiments, fits, d]`` (every fit of every learning run in order, NaN-padded).
     ``resumed_from``: the evaluation point the run resumed after (``None`` for a fresh run).
+    ``precision``: the :class:`~hrljax.precision.Precision` the run was compiled with.
     """
 
     J: np.ndarray
@@ -65,6 +75,7 @@ class Results(NamedTuple):
     diverged: Optional[np.ndarray] = None
     records: Optional[dict] = None
     resumed_from: Optional[int] = None
+    precision: Optional[Precision] = None
 
 
 class Stopped(Exception):
@@ -73,8 +84,8 @@ class Stopped(Exception):
 
 def make_runner(exp: Experiment, n_experiments: int, seed: int = 0, first_experiment: int = 0,
                 record: Optional[Recording] = None) -> Runner:
-    """A runner for ``exp``, recording what ``record`` asks for (nothing when ``None``)."""
-    return Runner(compile_diagram(exp.diagram, exp.env), n_experiments, seed=seed,
+    """A runner for ``exp`` in its precision, recording what ``record`` asks for (nothing when ``None``)."""
+    return Runner(compile_diagram(exp.diagram, exp.env, precision=exp.precision), n_experiments, seed=seed,
                   first_experiment=first_experiment, record=Recording() if record is None else record)
 
 
@@ -105,7 +116,7 @@ def _record_settings(record) -> Optional[dict]:
     return out
 
 
-def _empty_records(record, n: int, epochs: int, points: Sequence[int], obs_dim: int) -> Optional[dict]:
+def _empty_records(record, n: int, epochs: int, points: Sequence[int], obs_dim: int, real) -> Optional[dict]:
     """NaN-filled, fixed-shape buffers for everything recorded (so they can be checkpointed)."""
     if record is None:
         return None
@@ -114,7 +125,7 @@ def _empty_records(record, n: int, epochs: int, points: Sequence[int], obs_dim: 
     if exps and points:
         samples = math.ceil(record.trajectory_max_steps / record.trajectory_every) + 1
         rec["trajectories"] = np.full((len(points), len(exps), record.trajectory_episodes, samples, obs_dim),
-                                      np.nan, np.float32)
+                                      np.nan, real)
     return rec
 
 
@@ -174,11 +185,13 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
                              f"{runner.first_experiment} with seed {runner.seed}, not {n_experiments} from "
                              f"{first_experiment} with seed {seed}")
     points = tuple(p for p in trajectory_points if 0 <= p <= epochs)
+    precision = runner.compiled.precision
+    real, index = np.dtype(precision.real), np.dtype(precision.index)
     settings = {
         "algorithm": exp.algorithm, "domain": exp.domain, "preset": exp.preset, "experiments": n_experiments,
         "first_experiment": first_experiment, "epochs": epochs, "seed": seed, "learn_episodes": learn_episodes,
         "eval_episodes": eval_episodes, "record": _record_settings(record), "trajectory_points": list(points),
-        "sync_every": sync_every,
+        "sync_every": sync_every, "precision": precision.name,
     }
 
     fresh = runner.init()
@@ -186,12 +199,12 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
         fresh = transform_state(fresh)
     obs_dim = int(np.asarray(fresh.blocks["state"].output).shape[-1]) if "state" in fresh.blocks else 4
     progress_tree = {
-        "J": np.zeros((n_experiments, epochs + 1), np.float32),
-        "L": np.zeros((n_experiments, epochs + 1), np.float32),
-        "lane_steps": np.zeros((), np.int64),
-        "wall_s": np.zeros((), np.float64),
+        "J": np.zeros((n_experiments, epochs + 1), real),
+        "L": np.zeros((n_experiments, epochs + 1), real),
+        "lane_steps": np.zeros((), int),  # host counters: Python int / float, whatever the policy
+        "wall_s": np.zeros((), float),
         "diverged": np.zeros(n_experiments, bool),
-        "records": _empty_records(record, n_experiments, epochs, points, obs_dim) or {},
+        "records": _empty_records(record, n_experiments, epochs, points, obs_dim, real) or {},
         "fits": {},
     }
     state = fresh
@@ -203,7 +216,7 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
             # validate campaign/settings before looking at the arrays: the messages are clearer
             load_checkpoint_manifest(prefix, campaign, settings)
             template = {"state": strip_data(fresh), "progress": progress_tree}
-            loaded = _load_with_fits(prefix, template, campaign, settings)
+            loaded = _load_with_fits(prefix, template, campaign, settings, real)
             state = restore_data(jax.tree_util.tree_map(jnp.asarray, loaded["state"]), fresh)
             progress_tree = jax.tree_util.tree_map(np.array, loaded["progress"])
             resumed_from = int(read_manifest(prefix)["epoch"])
@@ -236,11 +249,11 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
         chunk = slice(done_point + 1, point + 1)
         Jc, Lc = sched.curves(carry)
         J[:, chunk], L[:, chunk] = Jc[:, chunk], Lc[:, chunk]
-        lane_steps += int(np.asarray(carry.lanes.steps, np.int64).sum())
+        lane_steps += int(np.asarray(carry.lanes.steps).sum(dtype=int))
         diverged |= np.asarray(carry.lanes.learn_bad) | diverged_lanes(state, J[:, chunk], L[:, chunk])
         for name, hist in carry.lanes.fit_hist.items():
             if name not in fits:
-                fits[name] = np.full((n_experiments,) + tuple(hist.shape[1:]), np.nan, np.float32)
+                fits[name] = np.full((n_experiments,) + tuple(hist.shape[1:]), np.nan, real)
             e0 = max(done_point + 1, 1)  # learning epochs e0..point live at index e - 1
             fits[name][:, e0 - 1:point] = np.asarray(hist)[:, e0 - 1:point]
         if "trajectories" in progress_tree["records"]:
@@ -252,8 +265,8 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
         if checkpoint is not None:
             os.makedirs(checkpoint, exist_ok=True)
             progress_tree.update(J=J, L=L, diverged=diverged, fits=fits,
-                                 lane_steps=np.asarray(lane_steps, np.int64),
-                                 wall_s=np.asarray(wall_before + time.perf_counter() - t_start, np.float64))
+                                 lane_steps=np.asarray(lane_steps, int),
+                                 wall_s=np.asarray(wall_before + time.perf_counter() - t_start, float))
             prefix = _checkpoint_prefix(checkpoint, point)
             save_checkpoint(prefix, {"state": strip_data(state), "progress": progress_tree}, campaign, settings,
                             point, extra={"fits": {k: list(v.shape) for k, v in fits.items()}})
@@ -275,14 +288,14 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
 
     records = None
     if record is not None:
-        records = {"trajectory_points": np.asarray(points, np.int32),
-                   "trajectory_experiments": np.asarray(getattr(record, "trajectory_experiments", ()), np.int32)}
+        records = {"trajectory_points": np.asarray(points, index),
+                   "trajectory_experiments": np.asarray(getattr(record, "trajectory_experiments", ()), index)}
         if "trajectories" in progress_tree["records"]:
             records["trajectories"] = progress_tree["records"]["trajectories"]
         for name, f in fits.items():
             records[f"fits/{name}"] = compact_fits(f)
     wall = wall_before + time.perf_counter() - t_start
-    return Results(J, L, wall, compile_s, lane_steps, state, diverged, records, resumed_from)
+    return Results(J, L, wall, compile_s, lane_steps, state, diverged, records, resumed_from, precision)
 
 
 def schedule_runner(runner: Runner, plan: Plan) -> ScheduleRunner:
@@ -299,6 +312,7 @@ def load_checkpoint_manifest(prefix: str, campaign: str, settings: dict) -> dict
     if manifest.get("campaign") != campaign:
         raise CheckpointError(f"checkpoint {prefix}.json belongs to campaign {manifest.get('campaign')!r}, not "
                               f"{campaign!r}; point --out elsewhere or run without --resume")
+    check_precision(prefix, manifest, settings)
     expected = json.loads(json.dumps(settings))
     if manifest.get("settings") != expected:
         from hrljax.checkpoint import _diff
@@ -309,11 +323,21 @@ def load_checkpoint_manifest(prefix: str, campaign: str, settings: dict) -> dict
     return manifest
 
 
-def _load_with_fits(prefix: str, template: dict, campaign: str, settings: dict) -> dict:
+def check_precision(prefix: str, manifest: dict, settings: dict) -> None:
+    """Refuse a checkpoint computed in another precision than ``settings["precision"]``."""
+    want = settings.get("precision")
+    found = (manifest.get("settings") or {}).get("precision")
+    if want is not None and found != want:
+        made = "without a precision policy (an older version)" if found is None else f"in precision {found!r}"
+        raise CheckpointError(f"checkpoint {prefix}.json was computed {made}, but this run asks for precision "
+                              f"{want!r}; resume with the precision it was made with or run without --resume")
+
+
+def _load_with_fits(prefix: str, template: dict, campaign: str, settings: dict, real) -> dict:
     """Load a checkpoint whose ``fits`` buffers (created lazily, shapes in the manifest) vary."""
     manifest = read_manifest(prefix)
     shapes = (manifest.get("extra") or {}).get("fits", {})
-    template["progress"]["fits"] = {k: np.zeros(tuple(s), np.float32) for k, s in shapes.items()}
+    template["progress"]["fits"] = {k: np.zeros(tuple(s), real) for k, s in shapes.items()}
     return load_checkpoint(prefix, template, campaign, settings).tree
 
 
@@ -323,7 +347,7 @@ def compact_fits(f: np.ndarray) -> np.ndarray:
     flat = f.reshape(n, runs * m, d)
     valid = ~np.all(np.isnan(flat), axis=2)
     count = valid.sum(axis=1)
-    out = np.full((n, max(int(count.max()) if n else 0, 0), d), np.nan, np.float32)
+    out = np.full((n, max(int(count.max()) if n else 0, 0), d), np.nan, f.dtype)
     for i in range(n):
         rows = flat[i][valid[i]]
         out[i, :len(rows)] = rows

@@ -15,6 +15,10 @@ Each campaign writes ``DIR/<campaign>/`` exactly like ``scripts/ship_steering.py
 ``DIR``. While a campaign runs it checkpoints after every epoch into ``DIR/.checkpoints/<campaign>/``;
 ``--resume`` skips finished campaigns and continues interrupted ones from their last completed
 epoch (same final arrays as an uninterrupted run).
+
+``--precision`` chooses the precision policy of every campaign (:mod:`hrljax.precision`; default
+:data:`hrljax.experiments.presets.DEFAULT_PRECISION`); it is one of the settings a finished
+campaign or a checkpoint must match to be kept or resumed.
 """
 from __future__ import annotations
 
@@ -30,7 +34,7 @@ from typing import Dict, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from hrljax.experiments.presets import PRESETS
+from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
 
 SMALL = ("gpomdp", "pgpe", "reps", "rwr", "h-gpomdp", "h-pgpe", "h-pi")
 REGULAR = ("h-pgpe", "h-pi")
@@ -57,18 +61,20 @@ class Campaign(NamedTuple):
     domain: str
     preset: str
     comparison: bool = False  # the extra run under the other preset
+    precision: str = DEFAULT_PRECISION  # a name of hrljax.precision.PRECISIONS
 
 
 def other_preset(preset: str) -> str:
     return "corrected" if preset == "thesis" else "thesis"
 
 
-def campaigns(preset: str = "thesis") -> List[Campaign]:
-    """The chapter's campaigns: 7 small, 2 regular, then the 2 preset-comparison runs."""
-    out = [Campaign(f"{a}-small", a, "small", preset) for a in SMALL]
-    out += [Campaign(f"{a}-regular", a, "regular", preset) for a in REGULAR]
+def campaigns(preset: str = "thesis", precision: str = DEFAULT_PRECISION) -> List[Campaign]:
+    """The chapter's campaigns: 7 small, 2 regular, then the 2 preset-comparison runs, all computed
+    with the precision policy ``precision``."""
+    out = [Campaign(f"{a}-small", a, "small", preset, precision=precision) for a in SMALL]
+    out += [Campaign(f"{a}-regular", a, "regular", preset, precision=precision) for a in REGULAR]
     alt = other_preset(preset)
-    out += [Campaign(f"{a}-{d}-{alt}", a, d, alt, True) for a, d in COMPARED]
+    out += [Campaign(f"{a}-{d}-{alt}", a, d, alt, True, precision) for a, d in COMPARED]
     return out
 
 
@@ -77,13 +83,13 @@ def get_experiment(c: Campaign):
     from hrljax.experiments import experiment
 
     try:
-        return experiment(c.algorithm, c.domain, c.preset)
+        return experiment(c.algorithm, c.domain, c.preset, c.precision)
     except ValueError:
         if c.algorithm not in FLAT:
             raise
         from hrljax.experiments.flat import flat
 
-        return flat(c.algorithm, c.domain, c.preset)
+        return flat(c.algorithm, c.domain, c.preset, precision=c.precision)
 
 
 def trajectory_experiment(n_experiments: int) -> int:
@@ -94,14 +100,14 @@ def trajectory_experiment(n_experiments: int) -> int:
 def _high_params(s):
     import jax.numpy as jnp
 
-    return jnp.concatenate([s.params.W[:, 0], s.params.std]).astype(jnp.float32)
+    return jnp.concatenate([s.params.W[:, 0], s.params.std])
 
 
 def _agent_sigma(s):
     import jax.numpy as jnp
 
     std = s.rho.std if hasattr(s, "rho") else s.params.std
-    return jnp.reshape(jnp.mean(jnp.abs(std)), (1,)).astype(jnp.float32)
+    return jnp.reshape(jnp.mean(jnp.abs(std)), (1,))
 
 
 def recording_for(c: Campaign, exp, n_experiments: int, learn_episodes: int):
@@ -134,7 +140,7 @@ def cached_runner(c: Campaign, exp, n_experiments: int, seed: int, learn_episode
     rec_key = None if record is None else (tuple(record.trajectory_experiments), record.trajectory_episodes,
                                            record.trajectory_every, record.trajectory_max_steps,
                                            tuple(sorted(record.fit_params)), record.max_fits)
-    key = (c.algorithm, c.domain, c.preset, n_experiments, seed, rec_key)
+    key = (c.algorithm, c.domain, c.preset, c.precision, n_experiments, seed, rec_key)
     if key not in _RUNNERS:
         _RUNNERS[key] = make_runner(exp, n_experiments, seed, 0, record)
     return _RUNNERS[key]
@@ -144,7 +150,7 @@ def _settings(c: Campaign, exp, args) -> dict:
     return {"algorithm": c.algorithm, "domain": c.domain, "preset": c.preset, "experiments": args.experiments,
             "first_experiment": 0, "epochs": args.epochs, "seed": args.seed,
             "learn_episodes": args.learn_episodes or exp.learn_episodes,
-            "eval_episodes": args.eval_episodes or exp.eval_episodes}
+            "eval_episodes": args.eval_episodes or exp.eval_episodes, "precision": c.precision}
 
 
 def _finished(target: str, settings: dict) -> Optional[bool]:
@@ -158,6 +164,15 @@ def _finished(target: str, settings: dict) -> Optional[bool]:
     except (OSError, ValueError):
         return False
     return all(s.get(k) == v for k, v in settings.items())
+
+
+def _summary_precision(target: str) -> Optional[str]:
+    """The precision recorded in ``target/summary.json`` (None if absent or unreadable)."""
+    try:
+        with open(os.path.join(target, "summary.json")) as f:
+            return json.load(f).get("precision")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def run_campaign(c: Campaign, out: str, args, log=print, on_epoch=None) -> dict:
@@ -193,7 +208,7 @@ def precheck_resume(selected: Sequence[Campaign], out: str, args) -> None:
     """With ``--resume``: validate every selected campaign's finished output or checkpoint first,
     so that a mismatch stops the run before anything is overwritten (raises CheckpointError)."""
     from hrljax.checkpoint import CheckpointError, read_manifest
-    from hrljax.experiments.protocol import latest_checkpoint
+    from hrljax.experiments.protocol import check_precision, latest_checkpoint
 
     for c in selected:
         exp = get_experiment(c)
@@ -208,12 +223,18 @@ def precheck_resume(selected: Sequence[Campaign], out: str, args) -> None:
             if manifest.get("campaign") != c.name:
                 raise CheckpointError(f"checkpoint {prefix}.json belongs to campaign {manifest.get('campaign')!r}, "
                                       f"not {c.name!r}; point --out elsewhere or run without --resume")
+            check_precision(prefix, manifest, settings)
             found = manifest.get("settings", {})
             diff = [f"{k}: checkpoint {found.get(k)!r}, now {v!r}" for k, v in settings.items() if found.get(k) != v]
             if diff:
                 raise CheckpointError(f"checkpoint {prefix}.json of {c.name} was made with other settings ("
                                       + "; ".join(diff) + "); resume with the same settings or run without --resume")
         elif done is False:
+            made = _summary_precision(target)
+            if made is not None and made != c.precision:
+                raise CheckpointError(f"{target} holds a finished {c.name} computed in precision {made!r}, not "
+                                      f"{c.precision!r}; resume with --precision {made}, or run without --resume "
+                                      "to replace it")
             raise CheckpointError(f"{target} holds a finished {c.name} made with other settings; resume with "
                                   "the same settings, or run without --resume to replace it")
 
@@ -242,6 +263,8 @@ def load_campaign(c: Campaign, out: str) -> Optional[Loaded]:
     if os.path.exists(os.path.join(d, "records.npz")):
         with np.load(os.path.join(d, "records.npz"), allow_pickle=False) as z:
             records = {k: z[k] for k in z.files}
+    if "precision" in summary:
+        c = c._replace(precision=summary["precision"])
     first = int(summary.get("first_experiment", 0))
     bad = {int(i) - first for i in summary.get("diverged", [])}
     ok = np.array([i not in bad for i in range(J.shape[0])], bool)
@@ -400,7 +423,8 @@ def _campaign_table(ld: Loaded) -> List[str]:
     lines = [f"### {ld.campaign.name} — {LABELS[ld.campaign.algorithm]}, {ld.campaign.domain} domain, "
              f"preset `{ld.campaign.preset}`", ""]
     lines.append(f"{s.get('experiments')} experiments × {s.get('epochs')} epochs, {s.get('learn_episodes')} learning / "
-                 f"{s.get('eval_episodes')} evaluation episodes per epoch, seed {s.get('seed')}; wall "
+                 f"{s.get('eval_episodes')} evaluation episodes per epoch, seed {s.get('seed')}, precision "
+                 f"`{_fit_dtype(ld)[0]}`; wall "
                  f"{s.get('wall_s', float('nan')):.1f} s, of which compile {s.get('compile_s', float('nan')):.1f} s; "
                  f"{s.get('lane_steps', 0):,} env steps ({s.get('lane_steps_per_s', 0):,.0f} per second).")
     lines.append("")
@@ -455,13 +479,34 @@ def _divergence_note(ld: Loaded) -> str:
             f"after fit {int(np.min(first)) + 1}–{int(np.max(first)) + 1} (median {int(np.median(first)) + 1}); "
             f"{int(inf_first.sum())} of them start with σ = +inf.")
     if ld.campaign.algorithm in ("rwr", "reps") and inf_first.any():
+        name, compute, bits32 = _fit_dtype(ld)
         text += (" A weighted-MLE fit gives σ = +inf when one episode's weight dominates the batch: the unbiased "
-                 "variance divides by Σd − Σd²/Σd, which cancels to exactly 0 in float32 once the other weights "
-                 "fall below float32 resolution (e.g. one episode reaching the gate at J ≈ −70 among 19 failures at "
-                 "J = −100 gives the others d = exp(−0.7·30) ≈ 7.6e-10 under RWR's β = 0.7); in float64, as in the "
-                 "2018 code, the denominator is ≈ 2.9e-8 and σ stays finite. A numerical difference of ours, "
-                 "reported, not tuned away.")
+                 f"variance divides by Σd − Σd²/Σd, which cancels to exactly 0 once the other weights fall below "
+                 f"the resolution of the dtype the fit is computed in — here {compute} (precision `{name}`).")
+        if bits32:
+            text += (" In float32 that happens readily (e.g. one episode reaching the gate at J ≈ −70 among 19 "
+                     "failures at J = −100 gives the others d = exp(−0.7·30) ≈ 7.6e-10 under RWR's β = 0.7); in "
+                     "float64, as in the 2018 code, that denominator is ≈ 2.9e-8 and σ stays finite. A numerical "
+                     "difference of a 32-bit run, reported, not tuned away; `--precision float64` computes the "
+                     "fits in float64.")
+        else:
+            text += (" In a 64-bit fit that takes the other weights below about 1e-16 of the dominating one; "
+                     "reported, not tuned away.")
     return text
+
+
+def _fit_dtype(ld: Loaded):
+    """``(precision name, compute dtype name, whether it is 32-bit)`` of a loaded campaign; runs written
+    before the precision policy existed (no ``precision`` in their summary) computed in float32."""
+    from hrljax.errors import PrecisionError
+    from hrljax.precision import FLOAT32, get_precision
+
+    name = ld.summary.get("precision", FLOAT32.name)
+    try:
+        compute = np.dtype(get_precision(name).compute)
+    except PrecisionError:
+        return name, "an unknown dtype", False
+    return name, compute.name, compute.itemsize <= 4
 
 
 def _no_learning_note(k, ld: Loaded) -> str:
@@ -471,14 +516,22 @@ def _no_learning_note(k, ld: Loaded) -> str:
         f" Its recorded distribution σ (mean |σ| over the weights) went from {sig[0]:.3f} after the first fit to "
         f"{sig[-1]:.3f} after the last, and the mean episode length from {ld.L[ld.ok, 0].mean():.0f} to "
         f"{ld.L[ld.ok, -1].mean():.0f} steps.")
-    return (f"   *Where ours differ — {LABELS[k[0]]} does not learn.* Every failed episode has J = −100 "
-            "(spec §8.1), so a batch in which no episode reached the gate carries no information; but in float32 "
-            "the baseline-corrected returns of such a batch are not exactly 0 (rounding at ~1e-5), and the "
-            "adaptive step (eq. 5.2) normalises any non-zero gradient to length √ε (its λ floor of 1e-8 is "
-            "below float32 rounding, while it is far above float64 rounding in the 2018 numpy code). Our "
-            "parameters therefore random-walk by √ε per fit while nothing reaches the gate, the turning "
-            f"actions saturate and the ship leaves the map sooner.{sig_txt} This is a numerical difference of "
-            "our float32 implementation, not a setting; it is reported, not tuned away.")
+    name, compute, bits32 = _fit_dtype(ld)
+    head = (f"   *Where ours differ — {LABELS[k[0]]} does not learn.* Every failed episode has J = −100 "
+            "(spec §8.1), so a batch in which no episode reached the gate carries no information. This campaign "
+            f"computed its learner's statistics in {compute} (precision `{name}`).")
+    if bits32:
+        return (head + " In float32 the baseline-corrected returns of such a batch are not exactly 0 (rounding at "
+                "~1e-5), and the adaptive step (eq. 5.2) normalises any non-zero gradient to length √ε (its λ floor "
+                "of 1e-8 is below float32 rounding, while it is far above float64 rounding in the 2018 numpy code). "
+                "The parameters therefore random-walk by √ε per fit while nothing reaches the gate, the turning "
+                f"actions saturate and the ship leaves the map sooner.{sig_txt} This is a numerical difference of "
+                "a 32-bit run, not a setting; it is reported, not tuned away (`--precision float64` computes the "
+                "learners' statistics in float64, as the 2018 code did).")
+    return (head + " At that precision the rounding noise of an all-failing batch lies far below the adaptive "
+            "step's λ floor of 1e-8, so the float32 mechanism (rounding noise normalised to a step of length √ε) "
+            f"does not explain it.{sig_txt} The cause is not established by this report; it is reported, not "
+            "tuned away.")
 
 
 def _statements(loaded: Dict[str, Loaded]) -> List[str]:
@@ -667,14 +720,19 @@ def write_report(loaded: Dict[str, Loaded], figs: Dict[str, str], out: str, note
         lines += [n, ""]
     total = sum(ld.summary.get("wall_s", 0.0) for ld in loaded.values())
     comp = sum(ld.summary.get("compile_s", 0.0) for ld in loaded.values())
-    lines += ["## Run time", "", "| campaign | experiments | epochs | wall [s] | compile [s] | env steps / s | diverged |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["## Run time", "", "| campaign | experiments | epochs | precision | wall [s] | compile [s] | env steps / s "
+              "| diverged |", "|---|---|---|---|---|---|---|---|"]
     for ld in loaded.values():
         s = ld.summary
-        lines.append(f"| {ld.campaign.name} | {s.get('experiments')} | {s.get('epochs')} | {s.get('wall_s', 0):.1f} | "
-                     f"{s.get('compile_s', 0):.1f} | {s.get('lane_steps_per_s', 0):,.0f} | "
+        lines.append(f"| {ld.campaign.name} | {s.get('experiments')} | {s.get('epochs')} | {_fit_dtype(ld)[0]} | "
+                     f"{s.get('wall_s', 0):.1f} | {s.get('compile_s', 0):.1f} | {s.get('lane_steps_per_s', 0):,.0f} | "
                      f"{len(s.get('diverged', []))} |")
-    lines += [f"| **total** | | | **{total:.1f}** ({total / 60:.1f} min) | {comp:.1f} | | |", ""]
+    lines += [f"| **total** | | | | **{total:.1f}** ({total / 60:.1f} min) | {comp:.1f} | | |", ""]
+    versions = sorted({(ld.summary["jax"], ld.summary.get("jaxlib", "?")) for ld in loaded.values() if "jax" in ld.summary})
+    if versions:
+        lines += ["Computed with " + "; ".join(f"jax {a} / jaxlib {b}" for a, b in versions) + " (bit-for-bit "
+                  "equality of two runs holds for the same versions and precision; float32 and float64 runs of "
+                  "the same seed draw different random numbers and are not comparable experiment by experiment).", ""]
     div = {ld.campaign.name: ld.summary.get("diverged", []) for ld in loaded.values() if ld.summary.get("diverged")}
     if div:
         lines += ["**Diverged experiments** (NaN/inf parameters or returns) are listed per campaign, in "
@@ -726,7 +784,8 @@ def write_report(loaded: Dict[str, Loaded], figs: Dict[str, str], out: str, note
 
 
 def build_report(out: str, preset: str = "thesis", notes: Sequence[str] = ()) -> str:
-    """Load every known campaign present in ``out``; write the figures and REPORT.md."""
+    """Load every known campaign present in ``out`` (whatever its precision, read from its
+    ``summary.json``); write the figures and REPORT.md."""
     known = campaigns(preset) + [c for c in campaigns(other_preset(preset)) if c.comparison]
     loaded: Dict[str, Loaded] = {}
     for c in known:
@@ -770,6 +829,9 @@ def build_parser(prog: str = "reproduce_thesis.py") -> argparse.ArgumentParser:
     p.add_argument("--preset", default="thesis", metavar="NAME",
                    help=f"preset of the main campaigns: one of {', '.join(PRESETS)}; the comparison campaigns use "
                    "the other one (default thesis)")
+    from hrljax.experiments.cli import add_precision_argument
+
+    add_precision_argument(p)
     p.add_argument("--sync-every", type=int, default=5, metavar="N",
                    help="epochs between sync points (checkpoint, progress bar); in between every experiment runs "
                    "at its own pace (default 5)")
@@ -780,8 +842,8 @@ def build_parser(prog: str = "reproduce_thesis.py") -> argparse.ArgumentParser:
     return p
 
 
-def select(arg: str, preset: str, prog: str) -> List[Campaign]:
-    allc = campaigns(preset)
+def select(arg: str, preset: str, prog: str, precision: str = DEFAULT_PRECISION) -> List[Campaign]:
+    allc = campaigns(preset, precision)
     if arg.strip() in ("", "all"):
         return allc
     by_name = {c.name: c for c in allc}
@@ -795,10 +857,13 @@ def select(arg: str, preset: str, prog: str) -> List[Campaign]:
 
 
 def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py") -> int:
+    from hrljax.experiments.cli import check_precision_argument, enable_precision
+
     args = build_parser(prog).parse_args(argv)
     if args.preset not in PRESETS:
         _usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
-    selected = select(args.campaigns, args.preset, prog)
+    check_precision_argument(args.precision, prog)
+    selected = select(args.campaigns, args.preset, prog, args.precision)
     if args.experiments < 1:
         _usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
     if args.epochs < 0:
@@ -815,6 +880,8 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
         os.unlink(probe)
     except OSError as err:
         _usage_error(prog, f"--out {args.out!r} cannot be written: {err.strerror or err}")
+    if not args.report_only:
+        enable_precision(args.precision)  # before any array is created
 
     from hrljax.checkpoint import CheckpointError
 

@@ -10,9 +10,10 @@ alarm (the end of a low-level episode).
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax.numpy as jnp
+import numpy as np
 
 from hrljax.blocks.accumulators import error_accumulator, reward_accumulator
 from hrljax.blocks.control import control_block
@@ -25,6 +26,7 @@ from hrljax.experiments.presets import Preset, get_preset
 from hrljax.features import constant, identity
 from hrljax.learners import adaptive_step, gpomdp, pgpe
 from hrljax.policies import abs_linear, diag_gaussian
+from hrljax.precision import Precision, PrecisionLike, get_precision
 
 HIERARCHICAL = ("h-pgpe", "h-pi", "h-gpomdp")
 DOMAINS = ("small", "regular")
@@ -33,7 +35,10 @@ HORIZON = 100
 
 
 class Experiment(NamedTuple):
-    """A diagram, its environment and the thesis protocol for it (spec §11.1)."""
+    """A diagram, its environment and the thesis protocol for it.
+
+    ``precision``: the :class:`~hrljax.precision.Precision` its runners compile the diagram with.
+    """
 
     algorithm: str
     domain: str
@@ -43,6 +48,7 @@ class Experiment(NamedTuple):
     learn_episodes: int  # env episodes per learning run (one per epoch)
     eval_episodes: int  # env episodes per evaluation run
     epochs: int = 25
+    precision: Optional[Precision] = None  # None: compile_diagram's default
 
 
 class _Domain(NamedTuple):
@@ -78,29 +84,33 @@ def cos_reward(dtheta):
     return jnp.cos(dtheta)
 
 
-def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis") -> Experiment:
-    """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``."""
+def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
+                 precision: PrecisionLike = None) -> Experiment:
+    """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``, compiled with
+    ``precision`` (a name of :data:`hrljax.precision.PRECISIONS` or a
+    :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default)."""
     if algorithm not in HIERARCHICAL:
         raise ValueError(f"unknown hierarchical algorithm {algorithm!r}; choose one of {HIERARCHICAL}")
     if domain not in DOMAINS:
         raise ValueError(f"unknown domain {domain!r}; choose one of {DOMAINS}")
     p = get_preset(preset) if isinstance(preset, str) else preset
+    precision = get_precision(precision)
     d = _DOMAIN[domain]
     env = ship_steering(domain, convention=p.convention)
     sign = -1.0 if p.convention == "nautical" else 1.0
 
-    high_policy = diag_gaussian(constant(), jnp.asarray(d.high_mean, jnp.float32)[:, None], d.high_std)
+    high_policy = diag_gaussian(constant(), np.asarray(d.high_mean, dtype=float)[:, None], d.high_std)
     high = control_block(
         "high", gpomdp(high_policy, adaptive_step(d.high_eps), p.high_gamma, aliasing=p.gpomdp_aliasing),
         horizon=HORIZON, n_episodes_per_fit=d.high_fit)
 
     if algorithm == "h-gpomdp":
-        low_policy = diag_gaussian(identity(1), jnp.zeros((1, 1)), 5e-3)
+        low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
         low_learner = gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=p.gpomdp_aliasing)
     else:
         n = 2 if algorithm == "h-pi" else 1
         low_learner = pgpe(abs_linear(identity(n), sign=sign),
-                           diag_gaussian_distribution(jnp.zeros(n), jnp.full(n, 1e-3)),
+                           diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)),
                            adaptive_step(5e-4), LOW_GAMMA)
     low = control_block("low", low_learner, horizon=HORIZON, n_episodes_per_fit=10)
 
@@ -115,19 +125,21 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
         dg.add(error_accumulator("ea"), inputs=["f1"])  # no alarm: EA = 0, as in the thesis runs
         low_inputs.append("ea")
     dg.add(low, inputs=low_inputs, reward="f2")
-    return Experiment(algorithm, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes)
+    return Experiment(algorithm, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes, precision=precision)
 
 
 FLAT = ("gpomdp", "pgpe", "reps", "rwr")
 ALGORITHMS = HIERARCHICAL + FLAT
 
 
-def experiment(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis") -> Experiment:
-    """Any ship-steering experiment of the thesis by name: hierarchical (``h-*``) or flat."""
+def experiment(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
+               precision: PrecisionLike = None) -> Experiment:
+    """Any ship-steering experiment of the thesis by name: hierarchical (``h-*``) or flat, compiled
+    with ``precision`` (see :func:`hierarchical`)."""
     if algorithm in HIERARCHICAL:
-        return hierarchical(algorithm, domain, preset)
+        return hierarchical(algorithm, domain, preset, precision)
     if algorithm in FLAT:
         from hrljax.experiments.flat import flat
 
-        return flat(algorithm, domain, preset)
+        return flat(algorithm, domain, preset, precision=precision)
     raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {ALGORITHMS}")

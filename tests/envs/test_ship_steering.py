@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrljax.envs import Environment, ship_steering
-from hrljax.envs.ship_steering import ShipState, wrap_angle
+from hrljax import precision
+from hrljax.envs import Environment, ship_steering, switched_integrator
+from hrljax.envs.ship_steering import ShipState, start_heading, wrap_angle
 
 R_MAX = math.pi / 12
 ATOL = 2e-4
@@ -103,8 +104,8 @@ def test_metadata_and_types(naut):
     assert obs.dtype == jnp.float32 and obs.shape == (4,)
     assert r.dtype == jnp.float32 and r.shape == ()
     assert ab.dtype == jnp.bool_ and ab.shape == ()
-    for leaf in jax.tree_util.tree_leaves(env.default_params):
-        assert leaf.dtype == jnp.float32
+    for leaf in jax.tree_util.tree_leaves(env.default_params):  # no dtype fixed when built
+        assert isinstance(leaf, np.ndarray) and np.issubdtype(leaf.dtype, np.floating)
 
 
 def test_unknown_domain_or_convention():
@@ -382,3 +383,69 @@ def test_step_is_differentiable_in_the_action(naut):
     # => d x3 / d r = 0.6 cos(theta_2) * dt * 0.04
     th2 = 0.3 + 0.2 * (0.01 + 0.01 + 0.04 * (0.1 - 0.01))
     np.testing.assert_allclose(g, 0.6 * math.cos(th2) * 0.2 * 0.04, rtol=1e-4)
+
+
+# --------------------------------------------------------------------------------------------
+# Precision: the env computes in the policy's real dtype, read while it is traced.
+# --------------------------------------------------------------------------------------------
+def test_start_heading_is_the_largest_number_below_pi_2_with_positive_cos():
+    h32, h64 = start_heading(np.float32), start_heading(np.float64)
+    assert h32.dtype == np.float32 and h32 == np.nextafter(np.float32(np.pi / 2), np.float32(0))
+    assert np.cos(h32) > 0 and np.cos(np.float32(np.pi / 2)) < 0  # float32(pi/2) rounds up
+    assert h64.dtype == np.float64 and h64 == np.pi / 2 and np.cos(h64) > 0  # float64 pi/2 rounds down
+
+
+def _rollout(env, n=40):
+    """A vmapped rollout of random actions with resets (env alone, jitted)."""
+    def one(key):
+        obs, st = env.reset(key, env.default_params)
+
+        def body(c, k):
+            obs, st = c
+            a = 0.3 * jax.random.normal(k, env.action_shape, precision.real_dtype())
+            o2, st2, r, ab = env.step(k, st, a, env.default_params)
+            o0, s0 = env.reset(k, env.default_params)
+            return jax.tree_util.tree_map(lambda x, y: jnp.where(ab, x, y), (o0, s0), (o2, st2)), (o2, r, ab)
+
+        return jax.lax.scan(body, (obs, st), jax.random.split(key, n))[1]
+
+    return jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(2), 8)))
+
+
+ENVS = {"small-robotics": lambda: ship_steering("small", "robotics"),
+        "regular-nautical": lambda: ship_steering("regular", "nautical", clip_position=True),
+        "switched": lambda: switched_integrator()}
+
+
+@pytest.fixture(scope="module")
+def float32_rollouts():
+    return {name: _rollout(make()) for name, make in ENVS.items()}
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
+def test_float32_policy_gives_the_same_bits_with_x64_on(name, float32_rollouts, x64):
+    env = ENVS[name]()  # built with x64 on: its parameters must not take a dtype from the flag
+    with precision.use("float32"):
+        again = _rollout(env)
+    for a, b in zip(again, float32_rollouts[name]):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+
+
+def test_float64_policy_computes_in_float64(x64):
+    env = ship_steering("small", "robotics")
+    with precision.use("float64"):
+        obs, st = jax.jit(env.reset)(KEY, env.default_params)
+        assert obs.dtype == jnp.float64 and float(obs[2]) == np.pi / 2  # the float64 pi/2 itself
+        step = jax.jit(env.step)
+        for t in range(1, 200):  # straight ahead from the x = 0 border: leaves through the top only
+            obs, st, r, ab = step(KEY, st, jnp.zeros((1,), jnp.float64), env.default_params)
+            assert obs.dtype == r.dtype == jnp.float64 and ab.dtype == jnp.bool_
+            if bool(ab):
+                break
+            assert float(obs[0]) >= 0.0
+        assert t == 84 and float(r) == -100.0 and float(obs[1]) > 150.0
+        sw = switched_integrator()
+        x, st = sw.reset(KEY, sw.default_params)
+        obs, _, r, _ = sw.step(KEY, st, jnp.ones((1,), jnp.float32), sw.default_params)
+        assert x.dtype == obs.dtype == r.dtype == jnp.float64

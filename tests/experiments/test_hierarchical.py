@@ -5,11 +5,14 @@ import subprocess
 import sys
 
 import jax
+import jaxlib
 import numpy as np
 import pytest
 
 from hrljax import Runner, _xla_flags, compile_diagram
 from hrljax.experiments import experiment
+from hrljax.experiments.presets import DEFAULT_PRECISION
+from hrljax.precision import get_precision
 from tests.probes import assert_loops_as_configured
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -74,13 +77,16 @@ def test_the_whole_learning_run_compiles_to_one_function(runners):
 
 
 def test_experiment_k_of_a_batch_equals_a_batch_of_one_started_at_k(runners, four_lanes):
-    """Across batch sizes XLA may round a fit's reductions differently (1 ulp), which chaotic
-    learning amplifies over long runs; over a short schedule the runs agree."""
+    """Bit for bit: a batch of one runs as two lanes, the second an inactive copy
+    (hrljax.run.MIN_LANES); the runner returns the real lane only."""
     short = dict(epochs=2, learn=30, evaluate=5)
-    _, J4, L4 = schedule(configured(runners[4], 3), **short)
+    state4, J4, L4 = schedule(configured(runners[4], 3), **short)
     state1, J1, L1 = schedule(configured(runners[1], 3, first_experiment=2), **short)
-    np.testing.assert_allclose(J1[0], J4[2], rtol=1e-5, atol=1e-4)
+    np.testing.assert_array_equal(J1[0], J4[2])
     np.testing.assert_array_equal(L1[0], L4[2])
+    for leaf1, leaf4 in zip(jax.tree_util.tree_leaves(state1), jax.tree_util.tree_leaves(state4)):
+        assert leaf1.shape[0] == 1
+        np.testing.assert_array_equal(leaf1, np.asarray(leaf4)[2:3])
 
 
 def test_fits_happen_on_schedule(four_lanes):
@@ -103,17 +109,20 @@ def run_cli(*args, cwd=None):
 
 
 def test_cli_writes_metrics_summary_and_figures(tmp_path):
+    """The default precision (a 64-bit one today): the script switches x64 on itself."""
     out = tmp_path / "res"
     r = run_cli("--experiments", "2", "--epochs", "1", "--learn-episodes", "10", "--eval-episodes", "3",
                 "--seed", "5", "--out", str(out), "--no-progress")
     assert r.returncode == 0, r.stderr
     d = out / "h-pgpe-small"
     m = np.load(d / "metrics.npz")
-    assert m["J"].shape == (2, 2) and m["L"].shape == (2, 2) and m["J"].dtype == np.float32
+    real = np.dtype(get_precision(DEFAULT_PRECISION).real)
+    assert m["J"].shape == (2, 2) and m["L"].shape == (2, 2) and m["J"].dtype == m["L"].dtype == real
     s = json.loads((d / "summary.json").read_text())
     for key in ("algorithm", "domain", "experiments", "first_experiment", "epochs", "seed", "wall_s", "compile_s",
-                "lane_steps", "J_mean", "L_mean"):
+                "lane_steps", "J_mean", "L_mean", "precision", "jax", "jaxlib"):
         assert key in s
+    assert s["precision"] == DEFAULT_PRECISION and s["jax"] == jax.__version__ and s["jaxlib"] == jaxlib.__version__
     assert s["experiments"] == 2 and s["seed"] == 5 and len(s["J_mean"]) == 2
     assert s["lane_steps"] > 0
     assert s["xla_hoisted_loops"] == _xla_flags.HOISTED_LOOPS  # same environment as this process
@@ -130,6 +139,7 @@ def test_cli_writes_metrics_summary_and_figures(tmp_path):
     (["--first-experiment", "-3"], "--first-experiment must be >= 0"),
     (["--experiments", "many"], "invalid int value"),
     (["--algorithm", "reps", "--domain", "regular"], "flat baselines only on"),
+    (["--precision", "double"], "unknown --precision 'double'; choose one of float32, float64, mixed"),
 ])
 def test_cli_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, args, words):
     out = tmp_path / "never"
@@ -149,7 +159,8 @@ def test_cli_unwritable_out_exits_2(tmp_path):
 def test_cli_help_explains_every_option():
     r = run_cli("--help")
     assert r.returncode == 0
-    for opt in ("--algorithm", "--domain", "--experiments", "--epochs", "--seed", "--first-experiment", "--out"):
+    for opt in ("--algorithm", "--domain", "--experiments", "--epochs", "--seed", "--first-experiment", "--out",
+                "--precision"):
         assert opt in r.stdout
 
 

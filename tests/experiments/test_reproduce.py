@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 
+import jax
+import jaxlib
 import numpy as np
 import pytest
 
@@ -14,9 +16,10 @@ from hrljax.experiments import reproduce
 from hrljax.experiments.reproduce import campaigns, epochs_to_90, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-# same experiments / seed / learning episodes as test_resume: the compiled runner is shared in one pytest run
+# same experiments / seed / learning episodes as test_resume: the compiled runner is shared in one pytest run.
+# In-process runs name float32: a 64-bit precision would switch x64 on for the rest of the pytest process.
 QUICK = ["--campaigns", "h-pgpe-small", "--experiments", "2", "--sync-every", "1", "--learn-episodes", "20", "--eval-episodes", "3",
-         "--no-progress"]
+         "--no-progress", "--precision", "float32"]
 
 
 def test_campaign_list_is_the_chapter():
@@ -26,9 +29,10 @@ def test_campaign_list_is_the_chapter():
                      "gpomdp-small-corrected"]
     assert {c.preset for c in campaigns("thesis")[:9]} == {"thesis"}
     assert [c.name for c in campaigns("corrected")][-2:] == ["h-pgpe-small-thesis", "gpomdp-small-thesis"]
-    for c in campaigns("thesis"):  # every campaign resolves to an experiment through the library's entry points
+    assert {c.precision for c in campaigns("thesis")} == {reproduce.DEFAULT_PRECISION}
+    for c in campaigns("thesis", "mixed"):  # every campaign resolves to an experiment through the library's entry points
         exp = reproduce.get_experiment(c)
-        assert (exp.algorithm, exp.domain, exp.preset) == (c.algorithm, c.domain, c.preset)
+        assert (exp.algorithm, exp.domain, exp.preset, exp.precision.name) == (c.algorithm, c.domain, c.preset, "mixed")
     assert reproduce.trajectory_experiment(100) == 25 and reproduce.trajectory_experiment(4) == 3
 
 
@@ -45,6 +49,7 @@ def test_epochs_to_90():
     (["--sync-every", "0"], "--sync-every must be >= 1"),
     (["--preset", "modern"], "unknown --preset 'modern'"),
     (["--experiments", "lots"], "invalid int value"),
+    (["--precision", "float16"], "unknown --precision 'float16'; choose one of float32, float64, mixed"),
 ])
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, args, words):
     with pytest.raises(SystemExit) as e:
@@ -53,6 +58,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, args, words):
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "never").exists()
+    assert not jax.config.jax_enable_x64  # refused before the (default 64-bit) precision switched x64 on
 
 
 def test_unwritable_out_exits_2(tmp_path, capsys):
@@ -74,9 +80,10 @@ def test_one_campaign_writes_its_results_figures_and_report(quick_run):
     out = quick_run
     d = out / "h-pgpe-small"
     with np.load(d / "metrics.npz") as m:
-        assert m["J"].shape == (2, 2) and m["L"].shape == (2, 2)
+        assert m["J"].shape == (2, 2) and m["L"].shape == (2, 2) and m["J"].dtype == np.float32
     s = json.loads((d / "summary.json").read_text())
     assert s["experiments"] == 2 and s["epochs"] == 1 and s["preset"] == "thesis" and s["diverged"] == []
+    assert s["precision"] == "float32" and s["jax"] == jax.__version__ and s["jaxlib"] == jaxlib.__version__
     with np.load(d / "records.npz") as r:
         assert r["trajectories"].shape == (1, 1, 5, 1251, 4) and r["fits/high"].shape == (2, 1, 4)
     assert not (out / ".checkpoints" / "h-pgpe-small").exists()  # removed once the campaign is written
@@ -107,6 +114,16 @@ def test_resume_with_other_settings_is_refused_before_anything_runs(quick_run, c
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "other settings" in err and len(err.strip().splitlines()) == 1
+    assert (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes() == before
+
+
+def test_resume_in_another_precision_is_refused_before_anything_runs(quick_run, capsys, x64):
+    before = (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes()
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(quick_run), "--epochs", "1", "--resume", *QUICK, "--precision", "float64"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "computed in precision 'float32', not 'float64'" in err and len(err.strip().splitlines()) == 1
     assert (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes() == before
 
 
@@ -160,7 +177,22 @@ def test_report_with_every_campaign_runs_every_check(tmp_path):
         assert re.search(rf"^{i}\. \*", text, re.M), i
     assert text.count("**agrees**") + text.count("**differs**") == 6
     assert "Where ours differ — PGPE does not learn" in text  # the synthetic PGPE is flat
+    assert "In float32 the baseline-corrected returns" in text  # no precision recorded: a float32 run
     assert "h-gpomdp-small: 2" in text and "over 5 experiments" in text
     assert "### H-PGPE (small)" in text and "corrected − thesis" in text
     for name in loaded:
         assert f"### {name} —" in text
+
+
+def test_report_explains_by_float32_only_what_ran_in_float32(tmp_path):
+    rng = np.random.default_rng(0)
+    loaded = {}
+    for c in campaigns("thesis", "float64"):
+        ld = synthetic(c, rng)
+        loaded[c.name] = ld._replace(summary={**ld.summary, "precision": "float64", "jax": jax.__version__,
+                                              "jaxlib": jaxlib.__version__})
+    text = open(reproduce.write_report(loaded, {}, str(tmp_path))).read()
+    assert "Where ours differ — PGPE does not learn" in text
+    assert "in float64 (precision `float64`)" in text and "does not explain it" in text
+    assert "In float32 the baseline-corrected returns" not in text
+    assert f"jax {jax.__version__} / jaxlib {jaxlib.__version__}" in text

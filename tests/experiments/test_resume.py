@@ -9,11 +9,13 @@ import pytest
 
 from hrljax.checkpoint import CheckpointError
 from hrljax.experiments.cli import save_results
-from hrljax.experiments.protocol import Stopped, diverged_lanes, latest_checkpoint, run_protocol
-from hrljax.experiments.reproduce import Campaign, build_report, cached_runner, get_experiment
+from hrljax.checkpoint import read_manifest
+from hrljax.experiments.protocol import (Stopped, diverged_lanes, latest_checkpoint, load_checkpoint_manifest,
+                                         make_runner, run_protocol)
+from hrljax.experiments.reproduce import Campaign, build_report, cached_runner, get_experiment, precheck_resume
 
 N, LEARN, EVAL, EPOCHS = 2, 20, 3, 3
-CAMPAIGN = Campaign("h-pgpe-small", "h-pgpe", "small", "thesis")
+CAMPAIGN = Campaign("h-pgpe-small", "h-pgpe", "small", "thesis", precision="float32")
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +107,42 @@ def test_resume_with_other_settings_or_campaign_fails_and_keeps_the_checkpoint(s
         run(setup, checkpoint=ck, resume=True)
     after = {p: open(os.path.join(ck, p), "rb").read() for p in os.listdir(ck)}
     assert set(after) == set(before) and after["epoch-0001.json"] == before["epoch-0001.json"]
+
+
+def test_resume_in_another_precision_is_refused_in_words(setup, tmp_path):
+    out = tmp_path / "out"
+    ck = str(out / ".checkpoints" / CAMPAIGN.name)  # where reproduce_thesis.py keeps it
+    with pytest.raises(Stopped):
+        run(setup, checkpoint=ck, on_epoch=stop_at(1))
+    prefix = latest_checkpoint(ck)
+    settings = read_manifest(prefix)["settings"]
+    assert settings["precision"] == "float32"
+    load_checkpoint_manifest(prefix, CAMPAIGN.name, settings)  # the same settings pass
+    words = r"computed in precision 'float32', but this run asks for precision 'float64'"
+    with pytest.raises(CheckpointError, match=words):
+        load_checkpoint_manifest(prefix, CAMPAIGN.name, {**settings, "precision": "float64"})
+    args = argparse.Namespace(experiments=N, epochs=EPOCHS, seed=0, learn_episodes=LEARN, eval_episodes=EVAL)
+    precheck_resume([CAMPAIGN], str(out), args)  # same precision: fine
+    with pytest.raises(CheckpointError, match=words):  # no compilation needed to refuse it
+        precheck_resume([CAMPAIGN._replace(precision="float64")], str(out), args)
+
+
+def test_a_float64_run_checkpoints_64_bit_leaves_and_resumes(tmp_path, x64):
+    c = CAMPAIGN._replace(precision="float64")
+    exp = get_experiment(c)
+    runner = make_runner(exp, N)
+    ck = str(tmp_path / "ck")
+    kw = dict(progress=False, learn_episodes=LEARN, eval_episodes=EVAL, runner=runner, checkpoint=ck, campaign=c.name,
+              sync_every=1)
+    with pytest.raises(Stopped):
+        run_protocol(exp, N, 2, 0, on_epoch=stop_at(1), **kw)
+    manifest = read_manifest(latest_checkpoint(ck))
+    assert manifest["settings"]["precision"] == "float64"
+    dtypes = {leaf["dtype"] for leaf in manifest["leaves"]}
+    assert {"float64", "int64"} <= dtypes and not dtypes & {"float32", "int32"}, dtypes
+    res = run_protocol(exp, N, 2, 0, resume=True, **kw)
+    assert res.resumed_from == 1 and res.precision.name == "float64"
+    assert res.J.dtype == res.L.dtype == np.float64 and np.isfinite(res.J).all() and not res.diverged.any()
 
 
 def poison(state):
