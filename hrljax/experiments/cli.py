@@ -24,9 +24,9 @@ import numpy as np
 
 from hrljax import _xla_flags
 from hrljax.checkpoint import write_npz
-from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
+from hrljax.experiments.presets import CLI_PRECISIONS, DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
-from hrljax.precision import PRECISIONS, get_precision
+from hrljax.precision import get_precision
 
 
 class _Parser(argparse.ArgumentParser):
@@ -42,15 +42,14 @@ def _usage_error(prog: str, message: str):
 
 def add_precision_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", default=DEFAULT_PRECISION, metavar="NAME",
-                   help=f"precision policy, one of {', '.join(PRECISIONS)}: float32 = everything 32-bit; float64 = "
-                   "everything 64-bit, as the thesis's numpy code; mixed = env, features and policies 32-bit, the "
-                   f"learners' parameters and statistics 64-bit (default {DEFAULT_PRECISION}). A 64-bit choice switches "
-                   "JAX's x64 mode on")
+                   help=f"precision policy, one of {', '.join(CLI_PRECISIONS)}: float32 = everything 32-bit; "
+                   "float64 = everything 64-bit, as the thesis's numpy code, and the only one whose flat baselines "
+                   f"land on the thesis's curves (default {DEFAULT_PRECISION}). float64 switches JAX's x64 mode on")
 
 
 def check_precision_argument(name: str, prog: str) -> None:
-    if name not in PRECISIONS:
-        _usage_error(prog, f"unknown --precision {name!r}; choose one of {', '.join(PRECISIONS)}")
+    if name not in CLI_PRECISIONS:
+        _usage_error(prog, f"unknown --precision {name!r}; choose one of {', '.join(CLI_PRECISIONS)}")
 
 
 def enable_precision(name: str) -> None:

@@ -35,6 +35,7 @@ from typing import Dict, List, NamedTuple, Optional, Sequence
 import numpy as np
 
 from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
+from hrljax.experiments.thesis_reference import POINTS, compare_to_thesis
 
 SMALL = ("gpomdp", "pgpe", "reps", "rwr", "h-gpomdp", "h-pgpe", "h-pi")
 REGULAR = ("h-pgpe", "h-pi")
@@ -42,6 +43,9 @@ FLAT = ("gpomdp", "pgpe", "reps", "rwr")
 HIER = ("h-gpomdp", "h-pgpe", "h-pi")
 COMPARED = (("h-pgpe", "small"), ("gpomdp", "small"))  # run under both presets
 REPORT_POINTS = (0, 5, 10, 25)
+# an experiment whose last evaluation averages more env steps per episode than this is "long": its
+# ship circles a reference point (see ``length_tail``); a few of them move the mean episode length
+LONG_EPISODE = 500
 LABELS = {"gpomdp": "GPOMDP", "pgpe": "PGPE", "reps": "REPS", "rwr": "RWR", "h-gpomdp": "H-GPOMDP",
           "h-pgpe": "H-PGPE", "h-pi": "H-PI"}
 # thesis figure numbers (chapter 5)
@@ -289,6 +293,27 @@ def epochs_to_90(mean: np.ndarray) -> Optional[int]:
     return int(np.flatnonzero(mean >= goal)[0])
 
 
+def length_tail(L_final: np.ndarray, J_final: np.ndarray, long: float = LONG_EPISODE) -> dict:
+    """What is behind the mean of the last evaluation's episode lengths (one value per experiment).
+
+    The mean can be heavy-tailed: in H-GPOMDP a failing experiment (J <= -99) leaves the map within
+    a step or two, while one whose high-level reference point settles short of the gate (its sigma
+    collapsed) has its ship circle that point for hundreds of steps, up to the 5000-step horizon;
+    one such experiment in a hundred moves the mean by tens of steps. Returns the median, the
+    failing experiments' count and mean length, the experiments above ``long`` steps (count,
+    largest) and the mean without them (``lift`` = mean - that)."""
+    L_final = np.asarray(L_final, np.float64)
+    J_final = np.asarray(J_final, np.float64)
+    fail = J_final <= -99.0
+    over = L_final > long
+    rest = L_final[~over]
+    mean = float(L_final.mean())
+    mean_rest = float(rest.mean()) if rest.size else float("nan")
+    return {"mean": mean, "median": float(np.median(L_final)), "failing": int(fail.sum()),
+            "failing_L": float(L_final[fail].mean()) if fail.any() else None, "long": int(over.sum()),
+            "max": float(L_final.max()), "mean_without_long": mean_rest, "lift": mean - mean_rest}
+
+
 def curve_stats(ld: Loaded) -> dict:
     J = ld.J[ld.ok]
     L = ld.L[ld.ok]
@@ -305,7 +330,8 @@ def curve_stats(ld: Loaded) -> dict:
     last5 = float(mJ[-1] - mJ[max(0, e - 5)])
     early = float((mJ[min(5, e)] - mJ[0]) / (mJ[-1] - mJ[0])) if abs(mJ[-1] - mJ[0]) >= 1 else None
     failing = float(np.mean(J[:, -1] <= -99.0))
-    return {"n": int(len(J)), "J": mJ, "Jh": hJ, "L": mL, "Lh": hL, "final": float(mJ[-1]),
+    return {"n": int(len(J)), "J": mJ, "Jh": hJ, "L": mL, "Lh": hL, "L_median": np.median(L, axis=0),
+            "L_tail": length_tail(L[:, -1], J[:, -1]), "final": float(mJ[-1]),
             "final_h": float(hJ[-1]), "t90": t90, "max_drop_after_t90": peak_after, "last5": last5,
             "progress_at_5": early, "failing": failing, "epochs": e}
 
@@ -444,6 +470,9 @@ def _campaign_table(ld: Loaded) -> List[str]:
     lines.append("|---|" + "---|" * len(pts))
     lines.append("| J (mean ± 95 %) | " + " | ".join(_fmt(st["J"][p], st["Jh"][p]) for p in pts) + " |")
     lines.append("| L (mean ± 95 %) | " + " | ".join(_fmt(st["L"][p], st["Lh"][p], 0) for p in pts) + " |")
+    lines.append("| L (median) | " + " | ".join(f"{st['L_median'][p]:.0f}" for p in pts) + " |")
+    lines.append("")
+    lines.append(_tail_sentence(st["L_tail"]))
     lines.append("")
     t90 = "never (mean J did not improve by 1 or more)" if st["t90"] is None else f"at epoch {st['t90']}"
     lines.append(f"90 % of the total change of mean J reached {t90}; change over the last 5 epochs "
@@ -454,6 +483,19 @@ def _campaign_table(ld: Loaded) -> List[str]:
     lines.append(f"![J]({d}/J.png) ![L]({d}/L.png)")
     lines.append("")
     return lines
+
+
+def _tail_sentence(t: dict) -> str:
+    """The last evaluation's episode lengths per experiment, in one sentence (see ``length_tail``)."""
+    fail = (f"{t['failing']} failing experiments (J ≤ −99) average {t['failing_L']:.1f} steps"
+            if t["failing"] else "no experiment fails")
+    if t["long"]:
+        tail = (f"{t['long']} average more than {LONG_EPISODE} (largest {t['max']:.0f}) and lift the mean by "
+                f"{t['lift']:.1f} to {t['mean']:.1f} (without them {t['mean_without_long']:.1f})")
+    else:
+        tail = f"none averages more than {LONG_EPISODE} (largest {t['max']:.0f})"
+    return (f"Last evaluation, mean episode length per experiment: median {t['median']:.1f} steps; {fail}; {tail}. "
+            "The thesis's curves count each episode's length − 1 (spec §12).")
 
 
 def _verdict(ok: Optional[bool]) -> str:
@@ -632,7 +674,7 @@ def _statements(loaded: Dict[str, Loaded]) -> List[str]:
                 f"95 % interval lies below H-PGPE's, and some experiments still fail every episode at the end) — "
                 f"{_verdict(worse and fails)}. H-GPOMDP final {_fmt(st[k]['final'], st[k]['final_h'])}, failing "
                 f"{100 * st[k]['failing']:.0f} %; H-PGPE final {_fmt(st[ref]['final'], st[ref]['final_h'])}, failing "
-                f"{100 * st[ref]['failing']:.0f} %.", ""]
+                f"{100 * st[ref]['failing']:.0f} %. {_tail_sentence(st[k]['L_tail'])}", ""]
     else:
         out += [f"4. *H-GPOMDP worse and sometimes failing* — {_verdict(None)}.", ""]
 
@@ -706,6 +748,32 @@ def _preset_section(loaded: Dict[str, Loaded], figs: Dict[str, str]) -> List[str
     return out
 
 
+def _thesis_section(loaded: Dict[str, Loaded]) -> List[str]:
+    """Each thesis-preset campaign against the thesis's own curves (:mod:`hrljax.experiments.thesis_reference`)."""
+    rows = []
+    for ld in loaded.values():
+        c = ld.campaign
+        if c.preset != "thesis" or ld.J.shape[1] != POINTS:
+            continue
+        try:
+            r = compare_to_thesis(ld.J[ld.ok], ld.L[ld.ok], c.domain, c.algorithm)
+        except KeyError:
+            continue
+        rows.append(f"| {c.name} | {_fit_dtype(ld)[0]} | {r['final_J']:.1f} ± {r['final_J_half_width']:.1f} | "
+                    f"{r['thesis_final_J']:.1f} ± {r['thesis_final_J_half_width']:.1f} | {r['final_J_gap']:+.1f} | "
+                    f"{r['J_points_inside']}/{r['points']} | {r['final_L_thesis_convention']:.1f} | "
+                    f"{r['thesis_final_L']:.1f} | {r['L_points_inside']}/{r['points']} |")
+    if not rows:
+        return []
+    return ["## Against the thesis's curves", "",
+            "The thesis's own curves (mean and 95 % band of each evaluation point over its 100 experiments) were "
+            "read from the plot files of its code (`hrljax/experiments/thesis_curves.json`). A point is *inside* "
+            "when our mean lies within the thesis's band widened by ours (|ours − thesis| ≤ both half-widths); "
+            "L is compared in the thesis's convention (episode length − 1). Only full 25-epoch runs are compared.",
+            "", "| campaign | precision | final J | thesis | gap | J points inside | final L − 1 | thesis | "
+            "L points inside |", "|---|---|---|---|---|---|---|---|---|", *rows, ""]
+
+
 def write_report(loaded: Dict[str, Loaded], figs: Dict[str, str], out: str, notes: Sequence[str] = ()) -> str:
     """Write ``out/REPORT.md`` from the loaded campaigns and figures; returns its path."""
     lines = ["# Thesis chapter 5, reproduced with hrljax", ""]
@@ -741,6 +809,7 @@ def write_report(loaded: Dict[str, Loaded], figs: Dict[str, str], out: str, note
     else:
         lines += ["No experiment diverged (no NaN/inf parameters or returns in any campaign).", ""]
 
+    lines += _thesis_section(loaded)
     lines += _statements(loaded)
 
     figure_titles = [("5.5", "J, flat vs hierarchical (small)"), ("5.6", "L, flat (small)"),

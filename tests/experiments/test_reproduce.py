@@ -49,7 +49,7 @@ def test_epochs_to_90():
     (["--sync-every", "0"], "--sync-every must be >= 1"),
     (["--preset", "modern"], "unknown --preset 'modern'"),
     (["--experiments", "lots"], "invalid int value"),
-    (["--precision", "float16"], "unknown --precision 'float16'; choose one of float32, float64, mixed"),
+    (["--precision", "float16"], "unknown --precision 'float16'; choose one of float32, float64"),
 ])
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, args, words):
     with pytest.raises(SystemExit) as e:
@@ -196,3 +196,35 @@ def test_report_explains_by_float32_only_what_ran_in_float32(tmp_path):
     assert "in float64 (precision `float64`)" in text and "does not explain it" in text
     assert "In float32 the baseline-corrected returns" not in text
     assert f"jax {jax.__version__} / jaxlib {jaxlib.__version__}" in text
+
+
+def test_length_tail_separates_failing_and_circling_experiments():
+    # 2 failing experiments (out at once), 6 reaching the gate in ~90 steps, 1 circling to the horizon
+    L = np.array([1.0, 1.1, 88.0, 89.0, 90.0, 90.0, 91.0, 92.0, 5000.0])
+    J = np.array([-100.0, -100.0, -59.0, -59.3, -59.5, -59.5, -59.8, -60.0, -99.5])
+    t = reproduce.length_tail(L, J)
+    assert t["median"] == 90.0 and t["failing"] == 3 and t["long"] == 1 and t["max"] == 5000.0
+    assert np.isclose(t["mean_without_long"], L[:-1].mean()) and np.isclose(t["lift"], L.mean() - L[:-1].mean())
+    sentence = reproduce._tail_sentence(t)
+    assert "median 90.0 steps" in sentence and "1 average more than 500 (largest 5000)" in sentence
+    t = reproduce.length_tail(L[2:-1], J[2:-1])
+    assert t["failing"] == 0 and t["failing_L"] is None and t["long"] == 0 and t["lift"] == 0.0
+    assert "no experiment fails" in reproduce._tail_sentence(t)
+
+
+def test_report_compares_every_thesis_campaign_with_the_thesis_curves(tmp_path):
+    from hrljax.experiments.thesis_reference import thesis_curves
+
+    loaded = {}
+    for c in campaigns("thesis"):
+        if c.comparison:
+            continue
+        J, L = (np.repeat(thesis_curves(c.domain, m, c.algorithm)[0][None], 4, 0) for m in ("J", "L"))
+        if c.name == "reps-small":
+            J = J + 50.0  # far off the thesis's curve at every point
+        ld = synthetic(c, np.random.default_rng(0), n=4)
+        loaded[c.name] = ld._replace(J=J, L=L + 1.0, ok=np.ones(4, bool))
+    text = open(reproduce.write_report(loaded, {}, str(tmp_path))).read()
+    section = text[text.index("## Against the thesis's curves"):text.index("## The thesis's statements")]
+    assert section.count("26/26") == 2 * len(loaded) - 1  # J and L of every campaign but reps' J
+    assert "| reps-small | float32 | -12.0 ± 0.0 | -62.0 ± 1.6 | +50.0 | 0/26 |" in section
