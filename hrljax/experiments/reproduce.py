@@ -302,8 +302,8 @@ def length_tail(L_final: np.ndarray, J_final: np.ndarray, long: float = LONG_EPI
     one such experiment in a hundred moves the mean by tens of steps. Returns the median, the
     failing experiments' count and mean length, the experiments above ``long`` steps (count,
     largest) and the mean without them (``lift`` = mean - that)."""
-    L_final = np.asarray(L_final, np.float64)
-    J_final = np.asarray(J_final, np.float64)
+    L_final = np.asarray(L_final, dtype=float)
+    J_final = np.asarray(J_final, dtype=float)
     fail = J_final <= -99.0
     over = L_final > long
     rest = L_final[~over]
