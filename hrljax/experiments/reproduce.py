@@ -643,7 +643,7 @@ def _statements(loaded: Dict[str, Loaded]) -> List[str]:
             out += [f"   *Where ours differ:* {'; '.join(misses)}. Both converge within a few epochs and their "
                     "distributions' σ collapse, as the thesis describes; whether the plateau counts as premature "
                     "depends on how far below the hierarchical agents it lies, which varies with the random "
-                    "streams of the run.", ""]
+                    f"streams of the run. {_thesis_margins(keys_bb, ref)}", ""]
     else:
         out += [f"2. *REPS and RWR fast with premature convergence* — {_verdict(None)}.", ""]
 
@@ -746,6 +746,18 @@ def _preset_section(loaded: Dict[str, Loaded], figs: Dict[str, str]) -> List[str
     if not found:
         out += ["(Run both presets — the `*-corrected` / `*-thesis` campaigns — to fill this section.)", ""]
     return out
+
+
+def _thesis_margins(keys, ref) -> str:
+    """How far below ``ref``'s final J the thesis's own curves of ``keys`` end."""
+    from hrljax.experiments.thesis_reference import thesis_curves
+
+    try:
+        r = thesis_curves(ref[1], "J", ref[0])[0][-1]
+        gaps = [f"{LABELS[a]} {r - thesis_curves(d, 'J', a)[0][-1]:.1f}" for a, d in keys]
+    except KeyError:
+        return ""
+    return f"The thesis's own curves end below H-PGPE's final J by: {', '.join(gaps)}."
 
 
 def _thesis_section(loaded: Dict[str, Loaded]) -> List[str]:
