@@ -2,16 +2,17 @@
 
 A :class:`Precision` names three dtypes:
 
-* ``real`` — the environment's state, observations and rewards, block outputs, features, the
-  policies' evaluation (``act``) and the rows of the datasets;
+* ``real`` — the environment's state, observations and rewards, block outputs, the features of
+  function blocks, the actions sent to the env and the rows of the datasets;
 * ``compute`` — what learners keep and compute: policy parameters, distributions, optimiser
-  states, returns, baselines, gradients, the REPS dual, the weighted fits, and the episode
-  returns of the datasets;
+  states, the policies' evaluation (``act`` as well as ``fit``, so a draw and its score agree),
+  returns, baselines, gradients, the REPS dual, the weighted fits, and the episode returns of
+  the datasets;
 * ``index`` — counters and indices (episode and step counters, tile indices, discrete actions).
 
 Three policies are defined: ``"float32"`` (everything 32-bit), ``"float64"`` (everything 64-bit,
-as numpy computed the thesis's runs) and ``"mixed"`` (env, features and policies in float32, the
-learners' statistics and parameters in float64).
+as numpy computed the thesis's runs) and ``"mixed"`` (the env, block outputs and dataset rows in float32,
+the learners and their policies in float64).
 
 How a policy reaches the code: :func:`hrljax.compile_diagram` takes ``precision=`` and runs every
 function of the compiled diagram inside :func:`use`, so blocks, learners, envs, policies and

@@ -5,8 +5,8 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
 
 * ``graph-eval``  — the compiled diagram, evaluation runs (``Runner.evaluate``);
 * ``graph-learn`` — the compiled diagram, learning runs (``Runner.learn``, fits included);
-* ``graph-learn-f64`` — the same learning runs with the ``float64`` precision policy (every other
-  case is ``float32``);
+* ``graph-learn-f64`` / ``graph-learn-mixed`` — the same learning runs with the ``float64`` and
+  ``mixed`` precision policies (every other case is ``float32``);
 * ``fused-eval``  — ``scripts/bench_fused.py``: the same evaluation written by hand as one JAX
   function with no framework (the speed limit for this CPU);
 * ``reps-eval`` / ``reps-learn`` — flat REPS (the learner with the most expensive fit).
@@ -46,8 +46,8 @@ import hrljax  # noqa: E402
 from hrljax import Runner, compile_diagram  # noqa: E402
 from hrljax.experiments import experiment  # noqa: E402
 
-CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "fused-eval", "reps-eval", "reps-learn")
-PRECISION = {"graph-learn-f64": "float64"}  # every other case: float32
+CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "graph-learn-mixed", "fused-eval", "reps-eval", "reps-learn")
+PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed"}  # every other case: float32
 
 
 def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int, precision: str = "float32"):
@@ -137,7 +137,7 @@ def main(argv=None) -> int:
               f"   compile {r['compile_s']:6.2f} s   efficiency {r['efficiency']:.2f}   "
               f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s, {r['repetitions']} runs)", flush=True)
     ratios = {}
-    for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("graph-learn-f64", "graph-learn"),
+    for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("graph-learn-f64", "graph-learn"), ("graph-learn-mixed", "graph-learn"),
                  ("reps-learn", "reps-eval")):
         if a in results and b in results:
             ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]

@@ -43,8 +43,9 @@ def _usage_error(prog: str, message: str):
 def add_precision_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", default=DEFAULT_PRECISION, metavar="NAME",
                    help=f"precision policy, one of {', '.join(CLI_PRECISIONS)}: float32 = everything 32-bit; "
-                   "float64 = everything 64-bit, as the thesis's numpy code, and the only one whose flat baselines "
-                   f"land on the thesis's curves (default {DEFAULT_PRECISION}). float64 switches JAX's x64 mode on")
+                   "float64 = everything 64-bit, as the thesis's numpy code; mixed = the env and the datasets' rows "
+                   "32-bit, the learners and their policies 64-bit "
+                   f"(default {DEFAULT_PRECISION}). A 64-bit choice switches JAX's x64 mode on")
 
 
 def check_precision_argument(name: str, prog: str) -> None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from hrljax.precision import FLOAT32, FLOAT64
+from hrljax.precision import FLOAT32, FLOAT64, MIXED
 
 
 class Preset(NamedTuple):
@@ -32,11 +32,11 @@ CORRECTED = Preset("corrected", reward_formula="discounted", high_gamma=1.0, gpo
                    convention="nautical")
 PRESETS = {p.name: p for p in (THESIS, CORRECTED)}
 
-# The command lines' precision policy when --precision is not given, and the ones they offer. "mixed"
-# (hrljax.precision.MIXED) is left out: measured over 100 x 25 it leaves flat GPOMDP at the float32
-# result (J -97.4 against the thesis's -73.4), see the README.
+# The command lines' precision policy when --precision is not given, and the ones they offer
+# (float64: every chapter-5 campaign measured on the thesis's curves; mixed: the four campaigns
+# that depend on precision measured on them at 0.85x float32's cost, see the README).
 DEFAULT_PRECISION = FLOAT64.name
-CLI_PRECISIONS = (FLOAT32.name, FLOAT64.name)
+CLI_PRECISIONS = (FLOAT32.name, FLOAT64.name, MIXED.name)
 
 
 def get_preset(name: str) -> Preset:

@@ -8,9 +8,9 @@ Learners *maximise* the return. Gradient learners take an optax ``GradientTransf
 feed it the *negated* ascent direction, so that any optax optimiser (which minimises) can be used.
 
 Dtypes follow the precision policy (:mod:`hrljax.precision`), read when the functions are traced:
-``init`` creates the learned parameters in the compute dtype; ``act`` evaluates the policy with
-its parameters cast to the real dtype and returns the action in the real dtype (discrete actions
-in the index dtype); ``fit`` first casts the dataset's floating fields to the compute dtype
+``init`` creates the learned parameters in the compute dtype; ``act`` evaluates the policy in the
+compute dtype too (:func:`policy_params`) and returns the action in the real dtype (discrete
+actions in the index dtype); ``fit`` first casts the dataset's floating fields to the compute dtype
 (:func:`compute_dataset`) and computes every statistic in it; counters and indices are in the
 index dtype.
 """
@@ -21,7 +21,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hrljax.precision import cast_floats, compute_dtype, index_dtype, real_dtype
+from hrljax.precision import cast_floats, compute_dtype, index_dtype
 
 Array = jax.Array
 PyTree = Any
@@ -116,14 +116,17 @@ def compute_dataset(dataset: Dataset) -> Dataset:
     return cast_floats(dataset, compute_dtype())
 
 
-def real_params(params: PyTree) -> PyTree:
-    """The learner's parameters (floating leaves) cast to the real dtype, for ``act``."""
-    return cast_floats(params, real_dtype())
+def policy_params(params: PyTree) -> PyTree:
+    """The learner's parameters (floating leaves) as ``act`` evaluates the policy with them: in the
+    compute dtype, the one ``fit`` recomputes the policy in, so a draw and its score agree (with
+    ``"mixed"``, evaluating the policies in float32 instead left flat GPOMDP at the float32
+    result)."""
+    return cast_floats(params, compute_dtype())
 
 
-def real_obs(obs: Array) -> Array:
-    """The observation given to ``act`` in the real dtype (a non-floating one unchanged)."""
-    return cast_floats(obs, real_dtype())
+def policy_obs(obs: Array) -> Array:
+    """The observation given to ``act``, in the compute dtype (a non-floating one unchanged)."""
+    return cast_floats(obs, compute_dtype())
 
 
 def ascent_step(optimizer, params: PyTree, opt_state, g: PyTree):

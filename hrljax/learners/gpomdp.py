@@ -20,8 +20,8 @@ from hrljax.learners.base import (
     compute_dataset,
     no_episode_info,
     no_episode_start,
-    real_obs,
-    real_params,
+    policy_obs,
+    policy_params,
     valid_mask,
 )
 from hrljax.policies import Policy
@@ -34,7 +34,7 @@ def policy_gradient(policy: Policy, optimizer: optax.GradientTransformation, fit
     """The shell shared by step-based policy-gradient learners (GPOMDP, REINFORCE, eNAC).
 
     State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples the policy (its
-    parameters and the observation in the real dtype, the action returned in the real dtype);
+    parameters and the observation in the compute dtype, the action returned in the real dtype);
     nothing happens at episode start; ``fit(state, dataset)`` is the learner's (it reads the step
     buffer; the wrapper casts the dataset to the compute dtype first).
     """
@@ -45,7 +45,7 @@ def policy_gradient(policy: Policy, optimizer: optax.GradientTransformation, fit
         return GPOMDPState(params, optimizer.init(params))
 
     def act(state: GPOMDPState, obs: Array, key: Array) -> Array:
-        return policy.sample(real_params(state.params), real_obs(obs), key).astype(real_dtype())
+        return policy.sample(policy_params(state.params), policy_obs(obs), key).astype(real_dtype())
 
     def fit_compute(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
         return fit(state, compute_dataset(dataset))

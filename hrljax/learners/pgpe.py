@@ -12,8 +12,8 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from hrljax.distributions import Distribution
-from hrljax.learners.base import (Array, Dataset, Learner, PyTree, ascent_step, compute_dataset, real_obs,
-                                  real_params, valid_mask)
+from hrljax.learners.base import (Array, Dataset, Learner, PyTree, ascent_step, compute_dataset, policy_obs,
+                                  policy_params, valid_mask)
 from hrljax.policies import DeterministicPolicy
 from hrljax.precision import compute_dtype, index_dtype, real_dtype
 
@@ -24,7 +24,7 @@ def parameter_exploring(policy: DeterministicPolicy, distribution: Distribution,
 
     ``init`` draws theta ~ p(.|rho_0); ``episode_start`` draws a fresh theta ~ p(.|rho) at each
     own episode start; ``act(state, obs, key) = policy.apply(theta, obs)`` (key unused; theta and
-    obs cast to the real dtype, the action in the real dtype); ``episode_info = theta``, so the fit
+    obs in the compute dtype, the action in the real dtype); ``episode_info = theta``, so the fit
     sees the theta of every episode; ``fit`` is the learner's (the shell casts the dataset to the
     compute dtype first). rho and theta are in the compute dtype.
     """
@@ -38,7 +38,7 @@ def parameter_exploring(policy: DeterministicPolicy, distribution: Distribution,
 
     def act(state: PGPEState, obs: Array, key: Array) -> Array:
         del key
-        return policy.apply(real_params(state.theta), real_obs(obs)).astype(real_dtype())
+        return policy.apply(policy_params(state.theta), policy_obs(obs)).astype(real_dtype())
 
     def episode_info(state: PGPEState) -> Array:
         return state.theta

@@ -9,7 +9,7 @@ shape ``[1]`` in the index dtype of the precision policy, drawn by an
 :class:`~hrljax.policies.QPolicy` (epsilon-greedy, Boltzmann) from ``q = W phi(s)``; learning
 rate and exploration are schedules of the learner's update counter ``count`` (optax schedules, or
 floats for constants). ``W``, the traces and every update are in the compute dtype, ``act``
-evaluates ``q`` in the real dtype.
+evaluates ``q`` in the compute dtype too.
 
 One transition (phi = phi(s), phi' = phi(s'), alpha = learning_rate(count)):
 
@@ -46,9 +46,9 @@ import jax
 import jax.numpy as jnp
 
 from hrljax.features import Features, tabular
-from hrljax.learners.base import Array, Dataset, Learner, compute_dataset, no_episode_info, real_obs
+from hrljax.learners.base import Array, Dataset, Learner, compute_dataset, no_episode_info, policy_obs
 from hrljax.policies import QPolicy, as_schedule
-from hrljax.precision import compute_dtype, index_dtype, real_dtype
+from hrljax.precision import compute_dtype, index_dtype
 
 KINDS = ("q", "sarsa", "watkins", "watkins_current")
 TRACES = ("replacing", "accumulating")
@@ -129,7 +129,7 @@ def td_learner(kind: str, features: Union[Features, int], n_actions: int, policy
     """A TD learner of ``kind`` in ``KINDS`` (see the module docstring), step-based.
 
     State :class:`TDState`. ``act(state, obs, key)`` draws ``policy.sample(W phi(obs), key,
-    count)`` (W and obs cast to the real dtype) as a ``[1]`` array of the index dtype;
+    count)`` (W and obs in the compute dtype) as a ``[1]`` array of the index dtype;
     ``episode_start`` clears the traces (and any held transition); ``fit`` processes the
     dataset's valid step rows in order, in the compute dtype.
 
@@ -170,8 +170,8 @@ def td_learner(kind: str, features: Union[Features, int], n_actions: int, policy
         del key
         return state._replace(e=jnp.zeros_like(state.e), held=empty_held())
 
-    def greedy_values(W: Array, obs: Array) -> Array:  # Q(obs, .) for the policy, in the real dtype
-        return W.astype(real_dtype()) @ phi_fn(real_obs(obs))
+    def greedy_values(W: Array, obs: Array) -> Array:  # Q(obs, .) for the policy, in the compute dtype
+        return W.astype(compute_dtype()) @ phi_fn(policy_obs(obs))
 
     def act(state: TDState, obs: Array, key: Array) -> Array:
         q = greedy_values(state.W, obs)

@@ -139,7 +139,7 @@ def test_cli_writes_metrics_summary_and_figures(tmp_path):
     (["--first-experiment", "-3"], "--first-experiment must be >= 0"),
     (["--experiments", "many"], "invalid int value"),
     (["--algorithm", "reps", "--domain", "regular"], "flat baselines only on"),
-    (["--precision", "double"], "unknown --precision 'double'; choose one of float32, float64"),
+    (["--precision", "double"], "unknown --precision 'double'; choose one of float32, float64, mixed"),
 ])
 def test_cli_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, args, words):
     out = tmp_path / "never"

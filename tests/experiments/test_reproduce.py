@@ -49,7 +49,7 @@ def test_epochs_to_90():
     (["--sync-every", "0"], "--sync-every must be >= 1"),
     (["--preset", "modern"], "unknown --preset 'modern'"),
     (["--experiments", "lots"], "invalid int value"),
-    (["--precision", "float16"], "unknown --precision 'float16'; choose one of float32, float64"),
+    (["--precision", "float16"], "unknown --precision 'float16'; choose one of float32, float64, mixed"),
 ])
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, args, words):
     with pytest.raises(SystemExit) as e:
