@@ -1,4 +1,4 @@
-"""Building and checking a block diagram, and its static order (spec §4.1).
+"""Building and checking a block diagram, and its static order.
 
 A :class:`Diagram` holds blocks and three kinds of connection:
 
@@ -11,13 +11,12 @@ The three placeholders ``"state"``, ``"reward"`` and ``"last_action"`` are alway
 static order puts the placeholders first, then a topological sort of the input and reward
 connections (networkx; ties broken by insertion order, the action-producing sink last). Alarm
 connections are *not* ordering edges, so an alarm from a block later in the order is seen one
-cycle late — the timing the whole hierarchy relies on (spec §6).
+cycle late — the timing the whole hierarchy relies on (README, "Building a diagram").
 
 Blocks inside a selector's lists (*inner* blocks) are not ordered themselves: they run inside
-their selector, in list order, and for ordering their connections count as the selector's
-(spec §4.1). They receive their inputs through the selector (no input connection may target
-them), but take their own reward and alarm connections, and may be the source of any
-connection (``dg.connect_alarm("cb_left", "high")``).
+their selector, in list order, and for ordering their connections count as the selector's.
+They receive their inputs through the selector (no input connection may target them), but
+take their own reward and alarm connections, and may be the source of any connection (``dg.connect_alarm("cb_left", "high")``).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Parameter distributions p(theta | rho) over flat parameter vectors, for BBO (spec §9.4).
+"""Parameter distributions p(theta | rho) over flat parameter vectors, for BBO.
 
 A :class:`Distribution` is ``init() -> rho``, ``sample(rho, key) -> theta``,
 ``log_prob(rho, theta) -> scalar`` (differentiable in rho, used by PGPE) and
@@ -72,7 +72,7 @@ class DiagGaussianRho(NamedTuple):
 
 
 def diag_gaussian_distribution(mu, std) -> Distribution:
-    """theta ~ N(mu, diag(std^2)), rho = DiagGaussianRho(mu, std) (spec §9.4).
+    """theta ~ N(mu, diag(std^2)), rho = DiagGaussianRho(mu, std).
 
       log p(theta|rho) = -1/2 sum_k [(theta_k - mu_k)^2/std_k^2 + log std_k^2 + log 2 pi]
       d/dmu log p = (theta - mu)/std^2;   d/dstd log p = (theta - mu)^2/std^3 - 1/std
@@ -83,7 +83,7 @@ def diag_gaussian_distribution(mu, std) -> Distribution:
                   w = d / sum d as mu' = sum w theta, std'^2 = sum w (theta - mu')^2 / z,
                   z = 1 - sum w^2 = sum_i w_i sum_{j!=i} w_j (no cancellation in single
                   precision when one weight dominates). std' is NaN when exactly one weight is non-zero (Z = 0, as
-                  spec §9.4 and M-2018);
+                  as the 2018 code);
       unweighted (weights None): sample mean and biased std over the valid rows.
     Rows with ``mask = False`` (or zero weight) are ignored; invalid rows may hold garbage.
 
@@ -134,7 +134,7 @@ class CholeskyGaussianRho(NamedTuple):
 
 
 def cholesky_gaussian_distribution(mu, chol, jitter: float = 0.0) -> Distribution:
-    """theta ~ N(mu, L L^T), rho = CholeskyGaussianRho(mu, L) with L lower triangular (spec §9.4).
+    """theta ~ N(mu, L L^T), rho = CholeskyGaussianRho(mu, L) with L lower triangular.
 
       theta = mu + L z,  z ~ N(0, I)
       log p(theta|rho) = -1/2 ||L^{-1}(theta - mu)||^2 - sum_k log|L_kk| - n/2 log 2 pi

@@ -1,5 +1,5 @@
 """Per-experiment schedules: every lane runs the whole evaluate / learn / evaluate ... protocol
-(spec §11.1) at its own pace, and the batch shrinks as lanes finish.
+(the thesis protocol; README, "How it runs fast") at its own pace, and the batch shrinks as lanes finish.
 
 In lock-step runs (:class:`hrljax.run.Runner`) an epoch lasts as long as its slowest experiment:
 a lane whose episodes reach the 5000-step horizon keeps 99 finished lanes waiting, and a batched

@@ -169,7 +169,7 @@ def ship_steering(
     hard: bool = True,
     n_steps_action: int = 3,
 ) -> Environment:
-    """Build the ship-steering environment (spec §8.1).
+    """Build the ship-steering environment.
 
     Args:
       domain: ``"small"`` (F = 150, fixed start at the origin) or ``"regular"`` (F = 1000,

@@ -1,4 +1,4 @@
-"""PGPE: policy gradients with parameter-based exploration (spec §10.4; Sehnke et al. 2010).
+"""PGPE: policy gradients with parameter-based exploration (Sehnke et al. 2010).
 
 Episode-based: reads only ``dataset.episodes`` (J_i and the theta_i drawn at episode start).
 """
@@ -65,7 +65,7 @@ class PGPEState(NamedTuple):
 
 
 def pgpe_gradient(scores: Array, J: Array, mask: Array) -> Array:
-    """PGPE ascent direction over the valid episodes (spec §10.4).
+    """PGPE ascent direction over the valid episodes.
 
     With nabla_i = grad_rho log p(theta_i | rho) (``scores [E, P]``):
 
@@ -89,7 +89,7 @@ def pgpe_gradient(scores: Array, J: Array, mask: Array) -> Array:
 
 def pgpe(policy: DeterministicPolicy, distribution: Distribution,
          optimizer: optax.GradientTransformation, gamma: float) -> Learner:
-    """PGPE learner (spec §10.4), episode-based (``needs_steps=False``).
+    """PGPE learner, episode-based (``needs_steps=False``).
 
     State :class:`PGPEState` ``(rho, theta, opt_state)``. ``init`` draws theta ~ p(.|rho_0);
     ``episode_start`` draws a fresh theta ~ p(.|rho); ``act(state, obs, key) =
