@@ -131,16 +131,9 @@ def index_dtype() -> np.dtype:
     return current().index
 
 
-def as_real(x) -> jax.Array:
-    return jnp.asarray(x, real_dtype())
-
-
 def as_compute(x) -> jax.Array:
+    """``x`` as an array of the compute dtype (how factories' initial parameters enter a trace)."""
     return jnp.asarray(x, compute_dtype())
-
-
-def as_index(x) -> jax.Array:
-    return jnp.asarray(x, index_dtype())
 
 
 def cast_floats(tree: Any, dtype) -> Any:
