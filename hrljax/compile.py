@@ -62,7 +62,7 @@ class CompiledDiagram(NamedTuple):
     init: Callable  # init(key) -> LaneState
     begin_run: Callable  # begin_run(lane) -> lane
     reset: Callable  # reset(lane) -> lane: env reset + every block's reset (docs/semantics.md#episode-reset)
-    stages: Callable  # stages(learn: bool) -> list[Stage]: one cycle
+    stages: Callable  # stages(learn: bool, prune=True) -> list[Stage]: one cycle
     precision: Precision = FLOAT32  # the dtypes every function above traces with (hrljax.precision)
     deterministic_evaluation: bool = False  # evaluation acts with the policies' means
 
@@ -398,11 +398,12 @@ def _lane_stage(prog: _Program, ops, first, final, lane, active):
     return lane
 
 
-def _stages(prog: _Program, learn: Optional[bool]) -> list:
+def _stages(prog: _Program, learn: Optional[bool], prune: bool = True) -> list:
     """One cycle as a list of stages.
 
     ``learn`` True / False: a learning / evaluation run for every lane (an evaluation cycle
-    has no fit stage, and skips the blocks outside :func:`evaluation_blocks`); ``None``: each
+    has no fit stage, and skips the blocks outside :func:`evaluation_blocks` unless ``prune`` is
+    False or the diagram was compiled with ``prune_evaluation=False``); ``None``: each
     lane's ``LaneState.learning`` says (traced, for per-lane schedules; a lane that is not
     learning records nothing and is never due to fit). Lane
     stages are per-experiment code; fit and sparse stages run only in the experiments that
@@ -411,7 +412,7 @@ def _stages(prog: _Program, learn: Optional[bool]) -> list:
     segments: list = [[]]
     cuts: list = []
     for name in prog.order[len(PLACEHOLDER_KINDS):]:
-        if learn is False and name not in prog.evaluated:
+        if learn is False and prune and name not in prog.evaluated:
             continue
         for phase in block_phases(prog.blocks[name]):
             if isinstance(phase, FitPhase):
@@ -432,8 +433,8 @@ def _stages(prog: _Program, learn: Optional[bool]) -> list:
     return result
 
 
-def _stages_in_precision(p: Precision, prog: _Program, learn: Optional[bool]) -> list:
-    return [_wrap_stage(p, st) for st in _stages(prog, learn)]
+def _stages_in_precision(p: Precision, prog: _Program, learn: Optional[bool], prune: bool = True) -> list:
+    return [_wrap_stage(p, st) for st in _stages(prog, learn, prune)]
 
 
 def _check_abstractly(compiled: CompiledDiagram) -> None:

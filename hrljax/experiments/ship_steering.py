@@ -69,13 +69,26 @@ def cos_reward(dtheta):
     return jnp.cos(dtheta)
 
 
+ERROR_INTEGRALS = ("none", "low-episode", "episode")
+
+
 def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
-                 precision: PrecisionLike = None) -> Experiment:
+                 precision: PrecisionLike = None, error_integral: str = "none") -> Experiment:
     """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``, compiled with
     ``precision`` (a name of :data:`hrljax.precision.PRECISIONS` or a
-    :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default)."""
+    :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default).
+
+    ``error_integral`` (H-PI only): what H-PI's error accumulator ``ea`` integrates. ``"none"``
+    (the thesis runs): it has no alarm, so it is cleared every cycle and ``EA = 0``;
+    ``"low-episode"``: it wakes on ``low``'s alarm, so ``EA`` is the sum of ``dtheta`` over the
+    current low-level episode; ``"episode"``: over the whole env episode."""
     if algorithm not in HIERARCHICAL:
         raise ValueError(f"unknown hierarchical algorithm {algorithm!r}; choose one of {HIERARCHICAL}")
+    if error_integral not in ERROR_INTEGRALS:
+        raise ValueError(f"unknown error_integral {error_integral!r}; choose one of {ERROR_INTEGRALS}")
+    if error_integral != "none" and algorithm != "h-pi":
+        raise ValueError(f"error_integral={error_integral!r} needs the H-PI agent (it has the error accumulator), "
+                         f"not {algorithm!r}")
     if domain not in DOMAINS:
         raise ValueError(f"unknown domain {domain!r}; choose one of {DOMAINS}")
     p = get_preset(preset) if isinstance(preset, str) else preset
@@ -107,7 +120,12 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
     dg.add(function_block("f2", cos_reward, params="cos(dtheta)"), inputs=["f1"])
     low_inputs = ["f1"]
     if algorithm == "h-pi":
-        dg.add(error_accumulator("ea"), inputs=["f1"])  # no alarm: EA = 0, as in the thesis runs
+        if error_integral == "none":
+            dg.add(error_accumulator("ea"), inputs=["f1"])  # no alarm: EA = 0, as in the thesis runs
+        elif error_integral == "low-episode":
+            dg.add(error_accumulator("ea"), inputs=["f1"], alarms=["low"])
+        else:
+            dg.add(error_accumulator("ea", window="episode"), inputs=["f1"])
         low_inputs.append("ea")
     dg.add(low, inputs=low_inputs, reward="f2")
     return Experiment(algorithm, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes, precision=precision)

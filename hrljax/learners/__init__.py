@@ -11,6 +11,7 @@ from hrljax.learners.base import (
     valid_mask,
 )
 from hrljax.learners.enac import enac, enac_natural_gradient
+from hrljax.learners.fixed import FixedPolicyState, fixed_policy
 from hrljax.learners.gpomdp import GPOMDPState, episode_indices, gpomdp, gpomdp_gradient
 from hrljax.learners.pgpe import PGPEState, pgpe, pgpe_gradient
 from hrljax.learners.reinforce import episode_scores, episode_sums, reinforce, reinforce_gradient
@@ -30,6 +31,7 @@ __all__ = [
     "Dataset",
     "ETA_MIN",
     "EpisodeTable",
+    "FixedPolicyState",
     "GPOMDPState",
     "HeldTransition",
     "Learner",
@@ -43,6 +45,7 @@ __all__ = [
     "episode_indices",
     "episode_scores",
     "episode_sums",
+    "fixed_policy",
     "gpomdp",
     "gpomdp_gradient",
     "masked_max",
