@@ -118,19 +118,19 @@ def _pinned(state, dg):
 
 
 def test_rollout_equals_the_engine_and_the_learners_own_returns(h_pi):
-    """Its env returns and lengths are the engine's evaluation run's; each control block's own
-    return is the mean of the returns its dataset records in a learning episode."""
+    """With every std 0 a learning episode acts as the means do: its env return and length are
+    the rollout's, and each control block's own return is the mean of the returns its dataset
+    records."""
     ex, compiled = h_pi
     dg = ex.diagram
     runner = Runner(compiled, n_experiments=2, seed=0)
     state = _pinned(runner.init(), dg)
-    _, metrics = runner.evaluate(state, 1)
     lane = jax.tree_util.tree_map(lambda x: x[0], state)
     r = jax.jit(lambda s: rollout(compiled, s, jax.random.PRNGKey(5), episodes=1, cycles=300))(lane)
     assert bool(r.finished[0])
+    learnt, metrics = runner.learn(state, 1)  # no fit is due after one episode: the datasets hold its returns
     np.testing.assert_allclose(r.env_return[0], metrics.J[0], rtol=1e-12)
     assert int(r.length[0]) == int(metrics.L[0])
-    learnt, _ = runner.learn(state, 1)  # no fit is due after one episode: the datasets hold its returns
     for name in ("low", "high"):
         ds = dg.all_blocks()[name].dataset(jax.tree_util.tree_map(lambda x: x[0], learnt.blocks[name]))
         n = int(ds.n_episodes)
