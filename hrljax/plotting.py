@@ -55,8 +55,9 @@ def mean_and_ci(values: np.ndarray, confidence: float = 0.95):
 
 
 def plot_curves(curves: dict, ylabel: str, path: Optional[str] = None, title: str = "", ax=None,
-                xlabel: str = "epoch", confidence: float = 0.95):
-    """Plot ``{label: values [experiments, points]}`` as means with confidence bands."""
+                xlabel: str = "epoch", confidence: float = 0.95, x: Optional[dict] = None):
+    """Plot ``{label: values [experiments, points]}`` as means with confidence bands, against the
+    point index, or against ``x[label]`` (``[points]``, e.g. env steps spent) when given."""
     import matplotlib
 
     if ax is None:
@@ -69,9 +70,9 @@ def plot_curves(curves: dict, ylabel: str, path: Optional[str] = None, title: st
     for label, values in curves.items():
         values = np.asarray(values)
         mean, half = mean_and_ci(values, confidence)
-        x = np.arange(values.shape[1])
-        line, = ax.plot(x, mean, label=f"{label} (n={values.shape[0]})")
-        ax.fill_between(x, mean - half, mean + half, color=line.get_color(), alpha=0.25, linewidth=0)
+        xs = np.arange(values.shape[1]) if x is None else np.asarray(x[label])
+        line, = ax.plot(xs, mean, label=f"{label} (n={values.shape[0]})")
+        ax.fill_between(xs, mean - half, mean + half, color=line.get_color(), alpha=0.25, linewidth=0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title:

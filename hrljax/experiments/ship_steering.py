@@ -26,7 +26,7 @@ from hrljax.experiments.experiment import Experiment
 from hrljax.experiments.flat import flat
 from hrljax.experiments.presets import Preset, get_preset
 from hrljax.features import constant, identity
-from hrljax.learners import adaptive_step, gpomdp, pgpe
+from hrljax.learners import Learner, adaptive_step, gpomdp, pgpe
 from hrljax.policies import abs_linear, diag_gaussian
 from hrljax.precision import PrecisionLike, get_precision
 
@@ -72,8 +72,26 @@ def cos_reward(dtheta):
 ERROR_INTEGRALS = ("none", "low-episode", "episode")
 
 
+def _thesis_low_learner(algorithm: str, p: Preset) -> Learner:
+    """The low level's learner of the thesis's ``algorithm``: GPOMDP over a Gaussian ``N(w dtheta,
+    sigma^2)`` (H-GPOMDP) or PGPE over the gains of ``a = sign |K| . features`` (H-PGPE, H-PI)."""
+    if algorithm == "h-gpomdp":
+        low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
+        return gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=p.gpomdp_aliasing)
+    n = 2 if algorithm == "h-pi" else 1
+    return pgpe(abs_linear(identity(n), sign=steering_sign(p.convention)),
+                diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)), adaptive_step(5e-4), LOW_GAMMA)
+
+
+def steering_sign(convention: str) -> float:
+    """The sign of the low level's law ``a = sign |K| . (dtheta, EA)``: ``-1`` in the nautical
+    convention (theta grows clockwise), ``+1`` in the robotics one."""
+    return -1.0 if convention == "nautical" else 1.0
+
+
 def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
-                 precision: PrecisionLike = None, error_integral: str = "none") -> Experiment:
+                 precision: PrecisionLike = None, error_integral: str = "none",
+                 low_learner: Learner = None) -> Experiment:
     """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``, compiled with
     ``precision`` (a name of :data:`hrljax.precision.PRECISIONS` or a
     :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default).
@@ -81,7 +99,10 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
     ``error_integral`` (H-PI only): what H-PI's error accumulator ``ea`` integrates. ``"none"``
     (the thesis runs): it has no alarm, so it is cleared every cycle and ``EA = 0``;
     ``"low-episode"``: it wakes on ``low``'s alarm, so ``EA`` is the sum of ``dtheta`` over the
-    current low-level episode; ``"episode"``: over the whole env episode."""
+    current low-level episode; ``"episode"``: over the whole env episode.
+
+    ``low_learner``: the low level's learner instead of the algorithm's own (same control block,
+    inputs and reward; e.g. :func:`hrljax.learners.fixed_policy` for gains trained by gradient)."""
     if algorithm not in HIERARCHICAL:
         raise ValueError(f"unknown hierarchical algorithm {algorithm!r}; choose one of {HIERARCHICAL}")
     if error_integral not in ERROR_INTEGRALS:
@@ -95,21 +116,14 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
     precision = get_precision(precision)
     d = _DOMAIN[domain]
     env = ship_steering(domain, convention=p.convention)
-    sign = -1.0 if p.convention == "nautical" else 1.0
 
     high_policy = diag_gaussian(constant(), np.asarray(d.high_mean, dtype=float)[:, None], d.high_std)
     high = control_block(
         "high", gpomdp(high_policy, adaptive_step(d.high_eps), p.high_gamma, aliasing=p.gpomdp_aliasing),
         horizon=HORIZON, n_episodes_per_fit=d.high_fit)
 
-    if algorithm == "h-gpomdp":
-        low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
-        low_learner = gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=p.gpomdp_aliasing)
-    else:
-        n = 2 if algorithm == "h-pi" else 1
-        low_learner = pgpe(abs_linear(identity(n), sign=sign),
-                           diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)),
-                           adaptive_step(5e-4), LOW_GAMMA)
+    if low_learner is None:
+        low_learner = _thesis_low_learner(algorithm, p)
     low = control_block("low", low_learner, horizon=HORIZON, n_episodes_per_fit=10)
 
     dg = Diagram(f"{algorithm}-{domain}")
