@@ -10,7 +10,7 @@ alarm (the end of a low-level episode).
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax.numpy as jnp
 import numpy as np
@@ -26,7 +26,7 @@ from hrljax.experiments.experiment import Experiment
 from hrljax.experiments.flat import flat
 from hrljax.experiments.presets import Preset, get_preset
 from hrljax.features import constant, identity
-from hrljax.learners import adaptive_step, gpomdp, pgpe
+from hrljax.learners import Learner, adaptive_step, gpomdp, pgpe
 from hrljax.policies import abs_linear, diag_gaussian
 from hrljax.precision import PrecisionLike, get_precision
 
@@ -69,11 +69,32 @@ def cos_reward(dtheta):
     return jnp.cos(dtheta)
 
 
+def thesis_low_learner(algorithm: str, preset: Preset) -> Learner:
+    """The thesis's low-level learner of ``algorithm`` in ``HIERARCHICAL``: PGPE over the gain(s)
+    of ``a = -|K| . s`` (sign flipped in the robotics convention), ``theta ~ N(0, (1e-3)^2 I)``,
+    adaptive step 5e-4 (H-PGPE, H-PI), or GPOMDP over ``a ~ N(w dtheta, (5e-3)^2)`` (H-GPOMDP)."""
+    if algorithm == "h-gpomdp":
+        low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
+        return gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=preset.gpomdp_aliasing)
+    n = 2 if algorithm == "h-pi" else 1
+    sign = -1.0 if preset.convention == "nautical" else 1.0
+    return pgpe(abs_linear(identity(n), sign=sign), diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)),
+                adaptive_step(5e-4), LOW_GAMMA)
+
+
 def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
-                 precision: PrecisionLike = None) -> Experiment:
+                 precision: PrecisionLike = None, low_learner: Optional[Learner] = None) -> Experiment:
     """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``, compiled with
     ``precision`` (a name of :data:`hrljax.precision.PRECISIONS` or a
-    :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default)."""
+    :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default).
+
+    ``low_learner``: a :class:`~hrljax.learners.Learner` replacing the low level's (same control
+    block: horizon 100, a fit every 10 own episodes; its input is ``dtheta``, and ``(dtheta, EA)``
+    for ``"h-pi"``); the experiment's algorithm is then ``"<algorithm>[low=<learner name>]"``.
+    ``None``: the thesis's learner.
+    """
+    if low_learner is not None and not isinstance(low_learner, Learner):
+        raise ValueError(f"hierarchical: low_learner must be an hrljax Learner, got {type(low_learner).__name__}")
     if algorithm not in HIERARCHICAL:
         raise ValueError(f"unknown hierarchical algorithm {algorithm!r}; choose one of {HIERARCHICAL}")
     if domain not in DOMAINS:
@@ -82,24 +103,18 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
     precision = get_precision(precision)
     d = _DOMAIN[domain]
     env = ship_steering(domain, convention=p.convention)
-    sign = -1.0 if p.convention == "nautical" else 1.0
 
     high_policy = diag_gaussian(constant(), np.asarray(d.high_mean, dtype=float)[:, None], d.high_std)
     high = control_block(
         "high", gpomdp(high_policy, adaptive_step(d.high_eps), p.high_gamma, aliasing=p.gpomdp_aliasing),
         horizon=HORIZON, n_episodes_per_fit=d.high_fit)
 
-    if algorithm == "h-gpomdp":
-        low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
-        low_learner = gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=p.gpomdp_aliasing)
-    else:
-        n = 2 if algorithm == "h-pi" else 1
-        low_learner = pgpe(abs_linear(identity(n), sign=sign),
-                           diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)),
-                           adaptive_step(5e-4), LOW_GAMMA)
+    name = algorithm if low_learner is None else f"{algorithm}[low={low_learner.name}]"
+    if low_learner is None:
+        low_learner = thesis_low_learner(algorithm, p)
     low = control_block("low", low_learner, horizon=HORIZON, n_episodes_per_fit=10)
 
-    dg = Diagram(f"{algorithm}-{domain}")
+    dg = Diagram(f"{name}-{domain}")
     dg.add(reward_accumulator("acc", gamma=p.high_gamma, formula=p.reward_formula),
            inputs=[Diagram.REWARD], alarms=["low"])
     dg.add(high, inputs=[Diagram.STATE], reward="acc", alarms=["low"])
@@ -110,7 +125,7 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
         dg.add(error_accumulator("ea"), inputs=["f1"])  # no alarm: EA = 0, as in the thesis runs
         low_inputs.append("ea")
     dg.add(low, inputs=low_inputs, reward="f2")
-    return Experiment(algorithm, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes, precision=precision)
+    return Experiment(name, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes, precision=precision)
 
 
 FLAT = ("gpomdp", "pgpe", "reps", "rwr")

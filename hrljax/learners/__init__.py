@@ -10,6 +10,7 @@ from hrljax.learners.base import (
     no_episode_start,
     valid_mask,
 )
+from hrljax.learners.cem import CEMState, cem, elite_mask
 from hrljax.learners.enac import enac, enac_natural_gradient
 from hrljax.learners.gpomdp import GPOMDPState, episode_indices, gpomdp, gpomdp_gradient
 from hrljax.learners.pgpe import PGPEState, pgpe, pgpe_gradient
@@ -27,6 +28,7 @@ from hrljax.learners.td import (
 )
 
 __all__ = [
+    "CEMState",
     "Dataset",
     "ETA_MIN",
     "EpisodeTable",
@@ -37,7 +39,9 @@ __all__ = [
     "StepBuffer",
     "TDState",
     "adaptive_step",
+    "cem",
     "compute_dataset",
+    "elite_mask",
     "enac",
     "enac_natural_gradient",
     "episode_indices",
