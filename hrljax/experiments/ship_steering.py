@@ -10,7 +10,7 @@ alarm (the end of a low-level episode).
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax.numpy as jnp
 import numpy as np
@@ -72,26 +72,28 @@ def cos_reward(dtheta):
 ERROR_INTEGRALS = ("none", "low-episode", "episode")
 
 
-def _thesis_low_learner(algorithm: str, p: Preset) -> Learner:
-    """The low level's learner of the thesis's ``algorithm``: GPOMDP over a Gaussian ``N(w dtheta,
-    sigma^2)`` (H-GPOMDP) or PGPE over the gains of ``a = sign |K| . features`` (H-PGPE, H-PI)."""
-    if algorithm == "h-gpomdp":
-        low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
-        return gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=p.gpomdp_aliasing)
-    n = 2 if algorithm == "h-pi" else 1
-    return pgpe(abs_linear(identity(n), sign=steering_sign(p.convention)),
-                diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)), adaptive_step(5e-4), LOW_GAMMA)
-
-
 def steering_sign(convention: str) -> float:
     """The sign of the low level's law ``a = sign |K| . (dtheta, EA)``: ``-1`` in the nautical
     convention (theta grows clockwise), ``+1`` in the robotics one."""
     return -1.0 if convention == "nautical" else 1.0
 
 
+def thesis_low_learner(algorithm: str, preset: Preset) -> Learner:
+    """The thesis's low-level learner of ``algorithm`` in ``HIERARCHICAL``: PGPE over the gain(s)
+    of ``a = -|K| . s`` (sign flipped in the robotics convention, :func:`steering_sign`),
+    ``theta ~ N(0, (1e-3)^2 I)``, adaptive step 5e-4 (H-PGPE, H-PI), or GPOMDP over
+    ``a ~ N(w dtheta, (5e-3)^2)`` (H-GPOMDP)."""
+    if algorithm == "h-gpomdp":
+        low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
+        return gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=preset.gpomdp_aliasing)
+    n = 2 if algorithm == "h-pi" else 1
+    return pgpe(abs_linear(identity(n), sign=steering_sign(preset.convention)),
+                diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)), adaptive_step(5e-4), LOW_GAMMA)
+
+
 def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
-                 precision: PrecisionLike = None, error_integral: str = "none",
-                 low_learner: Learner = None) -> Experiment:
+                 precision: PrecisionLike = None, low_learner: Optional[Learner] = None,
+                 error_integral: str = "none") -> Experiment:
     """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``, compiled with
     ``precision`` (a name of :data:`hrljax.precision.PRECISIONS` or a
     :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default).
@@ -101,8 +103,13 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
     ``"low-episode"``: it wakes on ``low``'s alarm, so ``EA`` is the sum of ``dtheta`` over the
     current low-level episode; ``"episode"``: over the whole env episode.
 
-    ``low_learner``: the low level's learner instead of the algorithm's own (same control block,
-    inputs and reward; e.g. :func:`hrljax.learners.fixed_policy` for gains trained by gradient)."""
+    ``low_learner``: a :class:`~hrljax.learners.Learner` replacing the low level's (same control
+    block: horizon 100, a fit every 10 own episodes; its input is ``dtheta``, and ``(dtheta, EA)``
+    for ``"h-pi"``); the experiment's algorithm is then ``"<algorithm>[low=<learner name>]"``.
+    ``None``: the thesis's learner.
+    """
+    if low_learner is not None and not isinstance(low_learner, Learner):
+        raise ValueError(f"hierarchical: low_learner must be an hrljax Learner, got {type(low_learner).__name__}")
     if algorithm not in HIERARCHICAL:
         raise ValueError(f"unknown hierarchical algorithm {algorithm!r}; choose one of {HIERARCHICAL}")
     if error_integral not in ERROR_INTEGRALS:
@@ -122,11 +129,12 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
         "high", gpomdp(high_policy, adaptive_step(d.high_eps), p.high_gamma, aliasing=p.gpomdp_aliasing),
         horizon=HORIZON, n_episodes_per_fit=d.high_fit)
 
+    name = algorithm if low_learner is None else f"{algorithm}[low={low_learner.name}]"
     if low_learner is None:
-        low_learner = _thesis_low_learner(algorithm, p)
+        low_learner = thesis_low_learner(algorithm, p)
     low = control_block("low", low_learner, horizon=HORIZON, n_episodes_per_fit=10)
 
-    dg = Diagram(f"{algorithm}-{domain}")
+    dg = Diagram(f"{name}-{domain}")
     dg.add(reward_accumulator("acc", gamma=p.high_gamma, formula=p.reward_formula),
            inputs=[Diagram.REWARD], alarms=["low"])
     dg.add(high, inputs=[Diagram.STATE], reward="acc", alarms=["low"])
@@ -142,7 +150,7 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
             dg.add(error_accumulator("ea", window="episode"), inputs=["f1"])
         low_inputs.append("ea")
     dg.add(low, inputs=low_inputs, reward="f2")
-    return Experiment(algorithm, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes, precision=precision)
+    return Experiment(name, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes, precision=precision)
 
 
 FLAT = ("gpomdp", "pgpe", "reps", "rwr")
