@@ -17,13 +17,12 @@ from typing import Mapping, Optional, Sequence
 import numpy as np
 
 
-def _plt():
-    import matplotlib
+def _figure(figsize):
+    """A figure outside pyplot: drawing and saving it neither switches nor uses the session's
+    backend (a notebook keeps its inline figures), and nothing needs closing."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(figsize=figsize)
 
 
 def curves_figure(curves: Mapping[str, np.ndarray], ylabel: str, path: str, title: str = "") -> str:
@@ -53,12 +52,12 @@ def trajectory_figure(trajectories: np.ndarray, points: Sequence[int], field: fl
     One panel per evaluation point (``points[k]`` = the epoch after which that evaluation ran;
     0 = before learning), each episode a line from its start (dot) to its end (cross).
     """
-    plt = _plt()
     trajectories = np.asarray(trajectories, dtype=float)
     n = len(points)
     cols = min(n, 4)
     rows = int(np.ceil(n / cols)) if n else 1
-    fig, axes = plt.subplots(rows, cols, figsize=(max(3.6 * cols, 7.0), 3.6 * rows + 0.6), squeeze=False)
+    fig = _figure((max(3.6 * cols, 7.0), 3.6 * rows + 0.6))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for k, point in enumerate(points):
         ax = axes[k // cols][k % cols]
         _draw_map(ax, field, gate_start, gate_end)
@@ -77,7 +76,6 @@ def trajectory_figure(trajectories: np.ndarray, points: Sequence[int], field: fl
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -104,11 +102,10 @@ def high_level_figure(fits: np.ndarray, field: float, gate_start, gate_end, path
     middle (blue) and last (red) fit; ``initial`` (mu_x, mu_y, sigma_x, sigma_y) adds the initial
     distribution dashed.
     """
-    plt = _plt()
     from matplotlib.patches import Ellipse
 
     mean = mean_fit_path(fits)
-    fig = plt.figure(figsize=(10, 4.6))
+    fig = _figure((10, 4.6))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax = fig.add_subplot(1, 2, 2)
     _draw_map(ax, field, gate_start, gate_end)
@@ -151,5 +148,4 @@ def high_level_figure(fits: np.ndarray, field: float, gate_start, gate_end, path
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

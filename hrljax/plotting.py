@@ -56,16 +56,14 @@ def mean_and_ci(values: np.ndarray, confidence: float = 0.95):
 
 def plot_curves(curves: dict, ylabel: str, path: Optional[str] = None, title: str = "", ax=None,
                 xlabel: str = "epoch", confidence: float = 0.95):
-    """Plot ``{label: values [experiments, points]}`` as means with confidence bands."""
-    import matplotlib
-
-    if ax is None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Plot ``{label: values [experiments, points]}`` as means with confidence bands, into ``ax``,
+    or into a new figure saved to ``path`` (made outside pyplot: the session's backend is left alone)."""
     own = ax is None
     if own:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(6, 4))
+        ax = fig.subplots()
     for label, values in curves.items():
         values = np.asarray(values)
         mean, half = mean_and_ci(values, confidence)
@@ -82,7 +80,6 @@ def plot_curves(curves: dict, ylabel: str, path: Optional[str] = None, title: st
         fig.tight_layout()
         if path is not None:
             fig.savefig(path, dpi=120)
-        plt.close(fig)
     return ax
 
 
