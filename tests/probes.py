@@ -1,4 +1,4 @@
-"""Test doubles: a counter environment and a probe learner whose actions expose its state."""
+"""Test doubles: a counter environment, a line environment and a probe learner whose actions expose its state."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -33,6 +33,38 @@ class ProbeState(NamedTuple):
     n_fits: jax.Array
     n_starts: jax.Array
     last_fit: Dataset  # the dataset of the latest fit
+
+
+def line_env(gamma: float = 0.9) -> Environment:
+    """x' = x + a from x = 0 (the real dtype), reward x', absorbing once x > 1: with a constant
+    action theta an episode lasts N = floor(1/theta) + 1 steps and returns
+    sum_{t<N} gamma^t (t+1) theta."""
+    from hrljax.precision import real_dtype
+
+    def reset(key, params):
+        x = jnp.zeros((1,), real_dtype())
+        return x, x
+
+    def step(key, state, action, params):
+        x = state + action.astype(state.dtype)
+        return x, x, x[0], x[0] > 1.0
+
+    return Environment("line", reset, step, (), (1,), (1,), horizon=50, gamma=gamma)
+
+
+def line_pilot(theta: float = 0.3, gamma: float = 0.9):
+    """A one-block diagram for :func:`line_env`: the control block ``pilot`` acts ``a = theta``
+    (a learner that never fits), rewarded by the env's reward."""
+    from hrljax import Diagram
+    from hrljax.blocks import control_block
+    from hrljax.learners import fixed_policy
+    from hrljax.policies import DeterministicPolicy
+
+    constant = DeterministicPolicy(1, lambda th, obs: th[:1])
+    dg = Diagram("line")
+    dg.add(control_block("pilot", fixed_policy(constant, [theta], gamma), horizon=50, n_episodes_per_fit=1),
+           inputs=[Diagram.STATE], reward=Diagram.REWARD)
+    return dg
 
 
 def probe_learner(dataset_like: Dataset | None = None, gamma: float = 1.0, needs_steps: bool = True) -> Learner:

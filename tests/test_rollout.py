@@ -6,30 +6,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrljax import Diagram, Runner, compile_diagram, learned_params
-from hrljax.blocks import control_block
-from hrljax.envs import Environment
+from hrljax import Runner, compile_diagram, learned_params
 from hrljax.errors import ConfigError
-from hrljax.learners import fixed_policy
 from hrljax.parameters import with_learned
-from hrljax.policies import DeterministicPolicy
-from hrljax.precision import real_dtype
 from hrljax.rollout import rollout
+from tests.probes import line_env, line_pilot
 
 GAMMA = 0.9
-
-
-def _line_env():
-    """x' = x + a from x = 0, reward x', the episode ends (absorbing) once x > 1."""
-    def reset(key, params):
-        x = jnp.zeros((1,), real_dtype())
-        return x, x
-
-    def step(key, state, action, params):
-        x = state + action.astype(state.dtype)
-        return x, x, x[0], x[0] > 1.0
-
-    return Environment("line", reset, step, (), (1,), (1,), horizon=50, gamma=GAMMA)
 
 
 @pytest.fixture(scope="module")
@@ -37,11 +20,8 @@ def line():
     """A one-block diagram on the line: the pilot steps ``a = theta`` (a learner that never fits)."""
     before = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", True)
-    constant = DeterministicPolicy(1, lambda theta, obs: theta[:1])
-    dg = Diagram("line")
-    dg.add(control_block("pilot", fixed_policy(constant, [0.3], GAMMA), horizon=50, n_episodes_per_fit=1),
-           inputs=[Diagram.STATE], reward=Diagram.REWARD)
-    compiled = compile_diagram(dg, _line_env(), precision="float64")
+    dg = line_pilot(0.3, GAMMA)
+    compiled = compile_diagram(dg, line_env(GAMMA), precision="float64")
     state = compiled.init(jax.random.PRNGKey(0))
 
     @jax.jit
