@@ -13,15 +13,11 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, status 2, no usage dump
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
+from hrljax.experiments.arguments import OneLineParser  # noqa: E402
 
 
 def main(argv):
-    p = _Parser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", metavar="PATH", help="write the result here (JSON)")
     p.add_argument("--episodes", type=int, default=1, help="evaluation episodes of the rollout (default 1)")
     p.add_argument("--cycles", type=int, default=400, help="cycles of the rollout (default 400)")

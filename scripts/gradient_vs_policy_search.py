@@ -15,11 +15,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, status 2, no usage dump
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
+from hrljax.experiments.arguments import OneLineParser  # noqa: E402
 
 
 def _positive(text):
@@ -51,7 +47,7 @@ def summarise(curves: dict) -> dict:
 
 
 def main(argv):
-    p = _Parser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="output directory (created; must not exist)")
     p.add_argument("--experiments", type=_positive, default=100)
     p.add_argument("--epochs", type=_positive, default=25)

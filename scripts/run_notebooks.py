@@ -12,7 +12,6 @@ script exits with status 1 after the others have run.
 """
 from __future__ import annotations
 
-import argparse
 import glob
 import os
 import sys
@@ -20,6 +19,8 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from hrljax.experiments.arguments import OneLineParser  # noqa: E402  (one-line errors, status 2)
 FAST_ENV = "HRLJAX_NOTEBOOK_FAST"
 INLINE = "module://matplotlib_inline.backend_inline"
 
@@ -80,7 +81,7 @@ def _error_line(err: Exception) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description="Execute notebooks in place (fresh kernel each, full settings) "
+    parser = OneLineParser(description="Execute notebooks in place (fresh kernel each, full settings) "
                                                  "and store their outputs; prints each one's wall time.")
     parser.add_argument("paths", nargs="*", help="notebooks to run (default: every notebooks/*.ipynb)")
     parser.add_argument("--fast", action="store_true", help=f"set {FAST_ENV}=1 (the tests' small settings)")

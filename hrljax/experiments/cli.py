@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import shutil
-import sys
 import tempfile
 from typing import Optional, Sequence
 
@@ -33,20 +32,10 @@ from hrljax.compile_cache import cache_dir, enable_compile_cache
 from hrljax.errors import ConfigError
 from hrljax.grid import grid_lanes, parse_assignment, parse_grid, value_lanes
 from hrljax.hyper import check_hyper_values, set_hyper
+from hrljax.experiments.arguments import OneLineParser, usage_error
 from hrljax.experiments.presets import CLI_PRECISIONS, DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
 from hrljax.precision import get_precision
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, status 2, no usage dump
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def _usage_error(prog: str, message: str):
-    sys.stderr.write(f"{prog}: error: {message}\n")
-    raise SystemExit(2)
 
 
 def add_precision_argument(p: argparse.ArgumentParser) -> None:
@@ -59,7 +48,7 @@ def add_precision_argument(p: argparse.ArgumentParser) -> None:
 
 def check_precision_argument(name: str, prog: str) -> None:
     if name not in CLI_PRECISIONS:
-        _usage_error(prog, f"unknown --precision {name!r}; choose one of {', '.join(CLI_PRECISIONS)}")
+        usage_error(prog, f"unknown --precision {name!r}; choose one of {', '.join(CLI_PRECISIONS)}")
 
 
 def enable_precision(name: str) -> None:
@@ -86,7 +75,7 @@ def versions() -> dict:
 
 
 def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
-    p = _Parser(prog=prog, description="Run one ship-steering campaign of the thesis (default: H-PGPE on the "
+    p = OneLineParser(prog=prog, description="Run one ship-steering campaign of the thesis (default: H-PGPE on the "
                 "small domain, 100 experiments x 25 epochs, the thesis protocol) and save its curves.")
     p.add_argument("--algorithm", default="h-pgpe", metavar="NAME",
                    help=f"agent: one of {', '.join(ALGORITHMS)} (default h-pgpe)")
@@ -122,33 +111,33 @@ def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
 
 def _check(args, prog):
     if args.algorithm not in ALGORITHMS:
-        _usage_error(prog, f"unknown --algorithm {args.algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+        usage_error(prog, f"unknown --algorithm {args.algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
     if args.domain not in DOMAINS:
-        _usage_error(prog, f"unknown --domain {args.domain!r}; choose one of {', '.join(DOMAINS)}")
+        usage_error(prog, f"unknown --domain {args.domain!r}; choose one of {', '.join(DOMAINS)}")
     if args.preset not in PRESETS:
-        _usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+        usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
     check_precision_argument(args.precision, prog)
     if args.experiments < 1:
-        _usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
+        usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
     if args.epochs < 0:
-        _usage_error(prog, f"--epochs must be >= 0, got {args.epochs}")
+        usage_error(prog, f"--epochs must be >= 0, got {args.epochs}")
     if args.first_experiment < 0:
-        _usage_error(prog, f"--first-experiment must be >= 0, got {args.first_experiment}")
+        usage_error(prog, f"--first-experiment must be >= 0, got {args.first_experiment}")
     for flag, value in (("--learn-episodes", args.learn_episodes), ("--eval-episodes", args.eval_episodes)):
         if value is not None and value < 1:
-            _usage_error(prog, f"{flag} must be >= 1, got {value}")
+            usage_error(prog, f"{flag} must be >= 1, got {value}")
     if len(args.grid) > 1:
-        _usage_error(prog, "--grid may be given once (one hyper-parameter per grid)")
+        usage_error(prog, "--grid may be given once (one hyper-parameter per grid)")
     try:
         args.overrides = {name: (text, value) for name, text, value in map(parse_assignment, args.overrides)}
     except ConfigError as err:
-        _usage_error(prog, f"--set {err}")
+        usage_error(prog, f"--set {err}")
     try:
         args.grid = parse_grid(args.grid[0]) if args.grid else None
     except ConfigError as err:
-        _usage_error(prog, f"--grid {err}")
+        usage_error(prog, f"--grid {err}")
     if args.grid and args.grid[0] in args.overrides:
-        _usage_error(prog, f"--grid {args.grid[0]} and --set {args.grid[0]}: give the hyper-parameter once")
+        usage_error(prog, f"--grid {args.grid[0]} and --set {args.grid[0]}: give the hyper-parameter once")
 
 
 def _writable_parent(out: str, prog: str) -> bool:
@@ -163,7 +152,7 @@ def _writable_parent(out: str, prog: str) -> bool:
         probe = tempfile.mkdtemp(prefix=".probe-", dir=out)
         os.rmdir(probe)
     except OSError as err:
-        _usage_error(prog, f"--out {out!r} cannot be written: {err.strerror if err.strerror else err}")
+        usage_error(prog, f"--out {out!r} cannot be written: {err.strerror if err.strerror else err}")
     return created
 
 
@@ -246,7 +235,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
     try:  # building the diagram checks the combination (no compilation yet)
         exp = experiment(args.algorithm, args.domain, args.preset, args.precision)
     except ValueError as err:
-        _usage_error(prog, str(err).splitlines()[0])
+        usage_error(prog, str(err).splitlines()[0])
     from hrljax.experiments.protocol import make_runner, run_protocol
 
     lanes, ids, lane_values = args.experiments, None, {}
@@ -261,7 +250,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
     try:
         check_hyper_values(runner.compiled, values)
     except ConfigError as err:
-        _usage_error(prog, f"--{'grid' if args.grid and args.grid[0] in str(err) else 'set'} {err}")
+        usage_error(prog, f"--{'grid' if args.grid and args.grid[0] in str(err) else 'set'} {err}")
     created = _writable_parent(args.out, prog)
     base = f"{args.algorithm}-{args.domain}"
     try:

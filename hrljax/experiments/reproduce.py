@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from typing import List, Optional, Sequence
@@ -37,23 +36,13 @@ from typing import List, Optional, Sequence
 from hrljax.experiments.campaign_runs import precheck_resume, run_campaign
 from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.report import build_report
+from hrljax.experiments.arguments import OneLineParser, usage_error
 from hrljax.experiments.thesis_campaigns import Campaign, campaigns
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def _usage_error(prog: str, message: str):
-    sys.stderr.write(f"{prog}: error: {message}\n")
-    raise SystemExit(2)
 
 
 def build_parser(prog: str = "reproduce_thesis.py") -> argparse.ArgumentParser:
     names = [c.name for c in campaigns("thesis")]
-    p = _Parser(prog=prog, description="Reproduce the thesis's chapter 5: every ship-steering campaign of "
+    p = OneLineParser(prog=prog, description="Reproduce the thesis's chapter 5: every ship-steering campaign of "
                 "thesis §5.4-5.5 (100 experiments x 25 epochs each), the thesis's figures and DIR/REPORT.md.")
     p.add_argument("--out", default="reproduction", help="output directory (default reproduction)")
     p.add_argument("--campaigns", default="all", metavar="LIST",
@@ -91,7 +80,7 @@ def select(arg: str, preset: str, prog: str, precision: str = DEFAULT_PRECISION)
     out = []
     for name in [s.strip() for s in arg.split(",") if s.strip()]:
         if name not in by_name:
-            _usage_error(prog, f"unknown campaign {name!r} in --campaigns; choose from {', '.join(by_name)}")
+            usage_error(prog, f"unknown campaign {name!r} in --campaigns; choose from {', '.join(by_name)}")
         if by_name[name] not in out:
             out.append(by_name[name])
     return out
@@ -103,25 +92,25 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
 
     args = build_parser(prog).parse_args(argv)
     if args.preset not in PRESETS:
-        _usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+        usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
     check_precision_argument(args.precision, prog)
     selected = select(args.campaigns, args.preset, prog, args.precision)
     if args.experiments < 1:
-        _usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
+        usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
     if args.epochs < 0:
-        _usage_error(prog, f"--epochs must be >= 0, got {args.epochs}")
+        usage_error(prog, f"--epochs must be >= 0, got {args.epochs}")
     for flag, value in (("--learn-episodes", args.learn_episodes), ("--eval-episodes", args.eval_episodes)):
         if value is not None and value < 1:
-            _usage_error(prog, f"{flag} must be >= 1, got {value}")
+            usage_error(prog, f"{flag} must be >= 1, got {value}")
     if args.sync_every < 1:
-        _usage_error(prog, f"--sync-every must be >= 1, got {args.sync_every}")
+        usage_error(prog, f"--sync-every must be >= 1, got {args.sync_every}")
     try:
         os.makedirs(args.out, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".probe-", dir=args.out)  # unique: several runs may share DIR
         os.close(fd)
         os.unlink(probe)
     except OSError as err:
-        _usage_error(prog, f"--out {args.out!r} cannot be written: {err.strerror or err}")
+        usage_error(prog, f"--out {args.out!r} cannot be written: {err.strerror or err}")
     if not args.report_only:
         enable_precision(args.precision)  # before any array is created
         enable_compile_cache(not args.no_compile_cache)
@@ -134,12 +123,12 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
             try:
                 precheck_resume(selected, args.out, args)
             except CheckpointError as err:
-                _usage_error(prog, str(err))
+                usage_error(prog, str(err))
         for c in selected:
             try:
                 run_campaign(c, args.out, args, log=lambda m: print(m, flush=True))
             except CheckpointError as err:
-                _usage_error(prog, str(err))
+                usage_error(prog, str(err))
     notes = []
     if not args.report_only:
         notes.append(f"This invocation ran {len(selected)} campaign(s) in {time.perf_counter() - t0:.0f} s "
