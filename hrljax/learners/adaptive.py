@@ -49,7 +49,9 @@ def adaptive_step(eps: float) -> optax.GradientTransformation:
         sq = sum(jnp.sum(jnp.square(u)) for u in jax.tree_util.tree_leaves(updates))
         # g^T g * (1 / (4 eps)), not g^T g / (4 eps): XLA turns a division by a constant into this
         # product, so a data eps gives the bits of a constant one
-        lam = jnp.maximum(jnp.sqrt(sq * (1.0 / (4.0 * state.hyper["eps"]))), 1e-8)
+        x = sq * (1.0 / (4.0 * state.hyper["eps"]))
+        # sqrt of 1 where x = 0: the same lambda (the floor), and a finite derivative (sqrt'(0) = inf)
+        lam = jnp.where(x == 0.0, 1e-8, jnp.maximum(jnp.sqrt(jnp.where(x == 0.0, 1.0, x)), 1e-8))
         alpha = 1.0 / (2.0 * lam)
         updates = jax.tree_util.tree_map(lambda u: (-alpha * u).astype(u.dtype), updates)
         return updates, state

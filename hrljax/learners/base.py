@@ -121,6 +121,32 @@ def valid_mask(n_valid: Array, capacity: int) -> Array:
     return jnp.arange(capacity, dtype=index_dtype()) < n_valid
 
 
+@jax.custom_jvp
+def finite_ratio(num: Array, den: Array) -> Array:
+    """num / den where that is finite, 0 elsewhere (a baseline over no samples), elementwise.
+
+    The value is ``where(isfinite(num / den), num / den, 0)``, computed exactly so (XLA sees the
+    same division, e.g. rewrites ``(a / n) / (c / n)`` as it always did). Its derivative is
+
+      d(num / den) = (dnum - (num / den) dden) / den   where the ratio is finite, 0 elsewhere,
+
+    by a custom JVP rule that divides by 1 where the ratio is not finite: the derivative of the
+    discarded 0/0 would be NaN, and ``where`` passes NaN times zero on in reverse mode.
+    """
+    b = num / den
+    return jnp.where(jnp.isfinite(b), b, 0.0)
+
+
+@finite_ratio.defjvp
+def _finite_ratio_jvp(primals, tangents):
+    num, den = primals
+    dnum, dden = tangents
+    b = num / den
+    ok = jnp.isfinite(b)
+    b = jnp.where(ok, b, 0.0)
+    return b, jnp.where(ok, (dnum - b * dden) / jnp.where(ok, den, 1.0), 0.0)
+
+
 def compute_dataset(dataset: Dataset) -> Dataset:
     """``dataset`` with every floating field (``steps.s, a, r, s_next``, ``episodes.J`` and
     ``info``) cast to the compute dtype, what a ``fit`` computes from (booleans, counters and

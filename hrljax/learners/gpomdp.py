@@ -18,6 +18,7 @@ from hrljax.learners.base import (
     Learner,
     PyTree,
     compute_dataset,
+    finite_ratio,
     no_episode_info,
     no_episode_start,
     policy_obs,
@@ -136,8 +137,7 @@ def gpomdp_gradient(scores: Array, r: Array, last: Array, n_steps: Array, gamma:
     psi2 = jnp.square(psi)
     num = jax.ops.segment_sum(rho[:, None] * psi2, t, num_segments=capacity)
     den = jax.ops.segment_sum(psi2, t, num_segments=capacity)
-    b = num / den
-    b = jnp.where(jnp.isfinite(b), b, 0.0)  # [C, P] indexed by t
+    b = finite_ratio(num, den)  # [C, P] indexed by t
     if aliasing:
         is_end = (jnp.asarray(last, bool) & valid)[:, None]
         psi_end = jax.ops.segment_sum(jnp.where(is_end, psi, 0.0), ep, num_segments=capacity)
@@ -165,7 +165,7 @@ def default_chunk(capacity: int) -> int:
 
 def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, gamma: float,
                             aliasing: bool = False, max_episode_steps: Optional[int] = None,
-                            chunk: Optional[int] = None) -> Array:
+                            chunk: Optional[int] = None, static_chunks: bool = False) -> Array:
     """:func:`gpomdp_gradient` computed ``chunk`` rows at a time over the valid rows only.
 
     Same estimator and conventions (baseline over all valid rows, gradient over complete
@@ -188,6 +188,13 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
       max_episode_steps: static bound T on an own episode's length (the block's horizon); the
         baseline is a ``[T, P]`` table. Default: the buffer capacity (always safe).
       chunk: rows per iteration (default :func:`default_chunk` of the capacity).
+      static_chunks: loop over all ``ceil(capacity / chunk)`` chunks, a trip count known when
+        tracing, instead of the ``ceil(n_steps / chunk)`` that hold valid rows: chunks past the
+        valid rows add nothing (every row of them is masked), so g is the same, but a fit then
+        costs ``O(capacity)``. Reverse-mode autodiff (``jax.grad`` of a fit) needs it: JAX cannot
+        transpose a loop whose trip count is traced. Forward mode (``jax.jvp``, ``jax.jacfwd``)
+        works either way. With it, the step rows outside the valid ones are replaced by zeros
+        before their scores are taken, so garbage there (NaN) cannot reach the gradient.
 
     Computed in the compute dtype of the precision policy (indices in its index dtype).
     """
@@ -202,7 +209,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
     E = max(1, int(n_episodes))
     B = max(1, min(int(default_chunk(capacity) if chunk is None else chunk), capacity))
     n_steps = jnp.asarray(n_steps, ix)
-    n_chunks = (n_steps + B - 1) // B
+    n_chunks = -(-capacity // B) if static_chunks else (n_steps + B - 1) // B
     j = jnp.arange(B, dtype=ix)
     zP = jnp.zeros((P,), cd)
 
@@ -230,7 +237,11 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         t = jnp.where(start_at >= 0, j - start_at, run.t + j - j0)
         ends = last.astype(ix)
         ep = run.ep + jnp.cumsum(ends, dtype=ix) - ends  # episode ends strictly before the row
-        sc = jax.vmap(score_fn)(sl(steps.s), sl(steps.a)).astype(cd)
+        s_rows, a_rows = sl(steps.s), sl(steps.a)
+        if static_chunks:  # zero cotangent times a NaN partial of a garbage row would be NaN
+            s_rows, a_rows = (jnp.where(take.reshape((B,) + (1,) * (x.ndim - 1)), x, jnp.zeros((), x.dtype))
+                              for x in (s_rows, a_rows))
+        sc = jax.vmap(score_fn)(s_rows, a_rows).astype(cd)
         sc = jnp.where(take[:, None], sc, 0.0)
         psi = _segmented_cumsum(sc, start)
         cont = start_at < 0  # still in the episode carried from the previous chunk
@@ -258,8 +269,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
     psi_end0 = jnp.zeros((E, P), cd) if aliasing else ()
     _, num, den, psi_end, n_complete = jax.lax.fori_loop(
         0, n_chunks, pass1, (run0, zT, zT, psi_end0, jnp.zeros((), ix)))
-    b = num / den
-    b = jnp.where(jnp.isfinite(b), b, 0.0)  # [T, P] indexed by t
+    b = finite_ratio(num, den)  # [T, P] indexed by t
 
     def pass2(k, carry):
         run, g = carry
@@ -276,7 +286,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
 
 def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
            aliasing: bool = False, max_episode_steps: Optional[int] = None,
-           chunk: Optional[int] = None) -> Learner:
+           chunk: Optional[int] = None, static_chunks: bool = False) -> Learner:
     """GPOMDP learner, step-based (``needs_steps=True``).
 
     State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples ``policy``. ``fit``
@@ -294,6 +304,9 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
         size of the baseline table; default the step-buffer capacity (always safe).
       chunk: step-buffer rows whose scores are computed at once (the fit visits only the
         valid rows, see :func:`gpomdp_gradient_chunked`; default :func:`default_chunk`).
+      static_chunks: visit every chunk of the buffer, valid or not (a static trip count), so
+        that ``jax.grad`` of ``fit`` works (see :func:`gpomdp_gradient_chunked`); same g, but a
+        fit costs its whole capacity. For meta-gradients; the thesis runs leave it off.
     """
     gamma = float(gamma)
 
@@ -305,7 +318,7 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
             return jax.grad(lambda p: policy.log_prob(unravel(p), s, a))(flat)
 
         g = gpomdp_gradient_chunked(flat_score, steps, dataset.n_steps, dataset.episodes.J.shape[0],
-                                    gamma, aliasing, max_episode_steps, chunk)
+                                    gamma, aliasing, max_episode_steps, chunk, static_chunks)
         return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
     return policy_gradient(policy, optimizer, fit, gamma, "GPOMDP-M2018" if aliasing else "GPOMDP")

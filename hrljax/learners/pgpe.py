@@ -12,8 +12,8 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from hrljax.distributions import Distribution
-from hrljax.learners.base import (Array, Dataset, Learner, PyTree, ascent_step, compute_dataset, policy_obs,
-                                  policy_params, valid_mask)
+from hrljax.learners.base import (Array, Dataset, Learner, PyTree, ascent_step, compute_dataset, finite_ratio,
+                                  policy_obs, policy_params, valid_mask)
 from hrljax.policies import DeterministicPolicy
 from hrljax.precision import compute_dtype, index_dtype, real_dtype
 
@@ -90,8 +90,7 @@ def pgpe_gradient(scores: Array, J: Array, mask: Array) -> Array:
     J = jnp.where(m, jnp.asarray(J, cd), 0.0)
     n = jnp.maximum(jnp.sum(m, dtype=index_dtype()), 1).astype(cd)
     s2 = jnp.square(scores)
-    b = (jnp.sum(J[:, None] * s2, axis=0) / n) / (jnp.sum(s2, axis=0) / n)
-    b = jnp.where(jnp.isfinite(b), b, 0.0)
+    b = finite_ratio(jnp.sum(J[:, None] * s2, axis=0) / n, jnp.sum(s2, axis=0) / n)
     terms = jnp.where(m[:, None], scores * (J[:, None] - b), 0.0)
     return jnp.sum(terms, axis=0) / n
 

@@ -6,6 +6,8 @@ dual, eta, the weights) is computed in the compute dtype of the precision policy
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -48,19 +50,8 @@ def reps_dual_grad(eta: Array, J: Array, mask: Array, eps: float) -> Array:
     return eps + jnp.log(m0) - m1 / (eta * m0)
 
 
-def reps_eta(J: Array, mask: Array, eps: float, n_bracket: int = 32, n_bisect: int = 64) -> Array:
-    """eta* = argmin_{eta >= ETA_MIN} g(eta), by bisection on g'(eta) in log(eta).
-
-    g is convex in eta and g' increasing, from eps - log(N / #argmax J) at eta -> 0 to eps at
-    eta -> infinity; so eta* = ETA_MIN when g'(ETA_MIN) >= 0 and otherwise the root of g'. The
-    upper bracket starts at eta = 1 (M-2018's starting point) and is multiplied by 8 while
-    g' < 0 (``n_bracket`` times at most, i.e. up to 8^32); then ``n_bisect`` bisection steps
-    on [log ETA_MIN, log hi] return the upper end (g' >= 0 there). Fixed trip counts: fine
-    under jit and vmap. Each bisection step halves the bracket of log(eta) (at least
-    log(1 / ETA_MIN) = 15.9 and at most 15.9 + 32 log 8 = 82.4 wide), so 64 steps pin it to
-    below 5e-18, finer than double precision resolves: the default counts solve the dual to
-    machine precision in every precision policy.
-    """
+def _reps_eta_bisection(J: Array, mask: Array, eps, n_bracket: int, n_bisect: int) -> Array:
+    """eta* by bracketing and bisection on g'(eta) in log(eta) (the value of :func:`reps_eta`)."""
     cd = compute_dtype()
 
     def gprime(log_eta):
@@ -83,6 +74,76 @@ def reps_eta(J: Array, mask: Array, eps: float, n_bracket: int = 32, n_bisect: i
     _, hi = jax.lax.fori_loop(0, n_bisect, bisect, (lo0, hi))
     at_bound = gprime(lo0) >= 0.0
     return jnp.where(at_bound, jnp.asarray(ETA_MIN, cd), jnp.exp(hi))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
+def _reps_eta(J: Array, mask: Array, eps, n_bracket: int, n_bisect: int) -> Array:
+    return _reps_eta_bisection(J, mask, eps, n_bracket, n_bisect)
+
+
+@_reps_eta.defjvp
+def _reps_eta_jvp(n_bracket, n_bisect, primals, tangents):
+    """The implicit-function derivative of eta* (see :func:`reps_eta_tangent`)."""
+    J, mask, eps = primals
+    dJ, _, deps = tangents
+    eta = _reps_eta_bisection(J, mask, eps, n_bracket, n_bisect)
+    return eta, reps_eta_tangent(eta, J, mask, eps, dJ, deps)
+
+
+def reps_eta_tangent(eta: Array, J: Array, mask: Array, eps, dJ, deps) -> Array:
+    """d eta* along (dJ, deps), by the implicit function theorem on g'(eta*; J, eps) = 0.
+
+    At an interior minimum the dual's derivative vanishes, F(eta, J, eps) = g'(eta) = 0, so
+
+      d eta* = -(dF/dJ . dJ + dF/deps deps) / (dF/deta),   dF/deps = 1,
+      dF/deta = g''(eta*) = Var_p[(J - J_max)] / eta*^3 > 0   (p_i proportional to e_i),
+
+    the partial derivatives taken by forward-mode autodiff of :func:`reps_dual_grad` at eta*.
+    When eta* sits on its bound ETA_MIN (g'(ETA_MIN) >= 0: the constraint eta >= ETA_MIN is
+    active), a small change of J or eps leaves it there: d eta* = 0. So too when there is no
+    valid row or g'' is not positive and finite (no root to follow). The zero is chosen with
+    ``jnp.where`` on a primal condition and the division is by a safe denominator, so the
+    derivative is finite in forward and reverse mode. Linear in (dJ, deps), as a JVP must be.
+    """
+    cd = compute_dtype()
+    m = jnp.asarray(mask, bool)
+    eta_min = jnp.asarray(ETA_MIN, cd)
+    at_bound = reps_dual_grad(eta_min, J, m, eps) >= 0.0
+    eta_lin = jnp.where(at_bound, jnp.ones((), cd), eta)  # a point where g'' is finite and > 0
+    d2 = jax.jvp(lambda e: reps_dual_grad(e, J, m, eps), (eta_lin,), (jnp.ones((), cd),))[1]
+    cut = at_bound | ~jnp.any(m) | ~(jnp.isfinite(d2) & (d2 > 0.0))
+    zero_J = jnp.zeros(jnp.shape(J), cd)
+    dJ = zero_J if _symbolic_zero(dJ) else jnp.where(m, jnp.asarray(dJ, cd), 0.0)
+    deps = jnp.zeros((), cd) if _symbolic_zero(deps) else jnp.asarray(deps, cd)
+    dF = jax.jvp(lambda J_, e_: reps_dual_grad(eta_lin, J_, m, e_),
+                 (jnp.where(m, jnp.asarray(J, cd), 0.0), jnp.asarray(eps, cd)), (dJ, deps))[1]
+    return jnp.where(cut, 0.0, -dF / jnp.where(cut, 1.0, d2))
+
+
+def _symbolic_zero(t) -> bool:
+    """Whether a tangent is the zero of a non-differentiated input (float0 or an int/bool array)."""
+    return not jnp.issubdtype(jnp.result_type(t), jnp.inexact)
+
+
+def reps_eta(J: Array, mask: Array, eps: float, n_bracket: int = 32, n_bisect: int = 64) -> Array:
+    """eta* = argmin_{eta >= ETA_MIN} g(eta), by bisection on g'(eta) in log(eta).
+
+    g is convex in eta and g' increasing, from eps - log(N / #argmax J) at eta -> 0 to eps at
+    eta -> infinity; so eta* = ETA_MIN when g'(ETA_MIN) >= 0 and otherwise the root of g'. The
+    upper bracket starts at eta = 1 (M-2018's starting point) and is multiplied by 8 while
+    g' < 0 (``n_bracket`` times at most, i.e. up to 8^32); then ``n_bisect`` bisection steps
+    on [log ETA_MIN, log hi] return the upper end (g' >= 0 there). Fixed trip counts: fine
+    under jit and vmap. Each bisection step halves the bracket of log(eta) (at least
+    log(1 / ETA_MIN) = 15.9 and at most 15.9 + 32 log 8 = 82.4 wide), so 64 steps pin it to
+    below 5e-18, finer than double precision resolves: the default counts solve the dual to
+    machine precision in every precision policy.
+
+    Differentiable in ``J`` and ``eps`` (``jax.grad``, ``jax.jvp``, ``jax.jacfwd``): the
+    bisection itself has derivative zero, so a custom JVP rule gives the implicit derivative
+    d eta* = -(dg'/dJ . dJ + deps) / g''(eta*), and 0 when eta* = ETA_MIN
+    (:func:`reps_eta_tangent`). The value is the bisection's, unchanged.
+    """
+    return _reps_eta(J, mask, eps, int(n_bracket), int(n_bisect))
 
 
 def reps_weights(J: Array, mask: Array, eps: float, **solver) -> Array:
