@@ -123,7 +123,10 @@ def pgpe(policy: DeterministicPolicy, distribution: Distribution,
         def flat_score(theta):
             return jax.grad(lambda p: distribution.log_prob(unravel(p), theta))(flat)
 
-        scores = jax.vmap(flat_score)(table.info)
+        # invalid rows' thetas replaced by 0 first: their scores are discarded, but reverse mode
+        # would multiply the zero cotangent by NaN partials of garbage (NaN) there
+        thetas = jnp.where(mask[:, None], table.info, jnp.zeros((), table.info.dtype))
+        scores = jax.vmap(flat_score)(thetas)
         g = pgpe_gradient(scores, table.J, mask)
         rho, opt_state = ascent_step(optimizer, state.rho, state.opt_state, unravel(g))
         return state._replace(rho=rho, opt_state=opt_state)
