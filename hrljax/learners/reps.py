@@ -112,16 +112,15 @@ def reps_eta_tangent(eta: Array, J: Array, mask: Array, eps, dJ, deps) -> Array:
     eta_lin = jnp.where(at_bound, jnp.ones((), cd), eta)  # a point where g'' is finite and > 0
     d2 = jax.jvp(lambda e: reps_dual_grad(e, J, m, eps), (eta_lin,), (jnp.ones((), cd),))[1]
     cut = at_bound | ~jnp.any(m) | ~(jnp.isfinite(d2) & (d2 > 0.0))
-    zero_J = jnp.zeros(jnp.shape(J), cd)
-    dJ = zero_J if _symbolic_zero(dJ) else jnp.where(m, jnp.asarray(dJ, cd), 0.0)
-    deps = jnp.zeros((), cd) if _symbolic_zero(deps) else jnp.asarray(deps, cd)
+    dJ = jnp.zeros(jnp.shape(J), cd) if _no_tangent(dJ) else jnp.where(m, jnp.asarray(dJ, cd), 0.0)
+    deps = jnp.zeros((), cd) if _no_tangent(deps) else jnp.asarray(deps, cd)
     dF = jax.jvp(lambda J_, e_: reps_dual_grad(eta_lin, J_, m, e_),
                  (jnp.where(m, jnp.asarray(J, cd), 0.0), jnp.asarray(eps, cd)), (dJ, deps))[1]
     return jnp.where(cut, 0.0, -dF / jnp.where(cut, 1.0, d2))
 
 
-def _symbolic_zero(t) -> bool:
-    """Whether a tangent is the zero of a non-differentiated input (float0 or an int/bool array)."""
+def _no_tangent(t) -> bool:
+    """Whether ``t`` is the tangent of a non-floating input (float0): zero, not an array to use."""
     return not jnp.issubdtype(jnp.result_type(t), jnp.inexact)
 
 
