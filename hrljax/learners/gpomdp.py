@@ -191,8 +191,9 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
       static_chunks: loop over all ``ceil(capacity / chunk)`` chunks, a trip count known when
         tracing, instead of the ``ceil(n_steps / chunk)`` that hold valid rows: chunks past the
         valid rows add nothing (every row of them is masked), so g is the same, but a fit then
-        costs ``O(capacity)``. Reverse-mode autodiff (``jax.grad`` of a fit) needs it: JAX cannot
-        transpose a loop whose trip count is traced. Forward mode (``jax.jvp``, ``jax.jacfwd``)
+        costs ``O(capacity)``. Reverse-mode autodiff (``jax.grad`` of a fit with a traced
+        ``n_steps``, i.e. under ``jit`` or ``vmap``) needs it: JAX cannot transpose a loop whose
+        trip count is traced. Forward mode (``jax.jvp``, ``jax.jacfwd``)
         works either way. With it, the step rows outside the valid ones are replaced by zeros
         before their scores are taken, so garbage there (NaN) cannot reach the gradient.
 

@@ -38,26 +38,28 @@ def _episodes(J=J, thetas=THETAS):
     return jnp.asarray(j), jnp.asarray(th)
 
 
-def _episode_dataset(j, th):
+def _episode_dataset(j, th, n_episodes):
     z = jnp.zeros((0, 1))
     steps = StepBuffer(z, z, jnp.zeros((0,)), z, jnp.zeros((0,), bool), jnp.zeros((0,), bool))
-    return Dataset(steps, jnp.asarray(0), EpisodeTable(j, th), jnp.asarray(len(J)))
+    return Dataset(steps, jnp.asarray(0), EpisodeTable(j, th), n_episodes)
 
 
-def _check(f, x, h=1e-5, tol=TOL):
-    """Reverse and forward mode gradients of the scalar ``f(x)`` (``x`` a dict of arrays) against
-    central finite differences, group by group; each group's gradient must be non-zero."""
+def _check(f, x, n, h=1e-5, tol=TOL):
+    """Reverse and forward mode gradients of the scalar ``f(x, n)`` (``x`` a dict of arrays, ``n``
+    the dataset's row count, a traced argument as in a compiled run) against central finite
+    differences, group by group; each group's gradient must be non-zero."""
     flat, unravel = ravel_pytree(x)
-    F_ = lambda v: f(unravel(v))
+    n = jnp.asarray(n)
+    F_ = lambda v, n: f(unravel(v), n)
     f_jit = jax.jit(F_)
-    rev = np.asarray(jax.jit(jax.grad(F_))(flat))
-    fwd = np.asarray(jax.jit(jax.jacfwd(F_))(flat))
+    rev = np.asarray(jax.jit(jax.grad(F_))(flat, n))
+    fwd = np.asarray(jax.jit(jax.jacfwd(F_))(flat, n))
     v0 = np.asarray(flat)
     fd = np.empty_like(v0)
     for i in range(v0.size):
         e = np.zeros_like(v0)
         e[i] = h
-        fd[i] = (float(f_jit(jnp.asarray(v0 + e))) - float(f_jit(jnp.asarray(v0 - e)))) / (2 * h)
+        fd[i] = (float(f_jit(jnp.asarray(v0 + e), n)) - float(f_jit(jnp.asarray(v0 - e), n))) / (2 * h)
     rev, fwd, fd = unravel(jnp.asarray(rev)), unravel(jnp.asarray(fwd)), unravel(jnp.asarray(fd))
     for name in x:
         want = np.asarray(fd[name])
@@ -83,11 +85,11 @@ def _parameter_exploring_case(learner, set_hyper, name, value, with_mu=False):
     state = learner.init(jax.random.PRNGKey(0))
     j, th = _episodes()
 
-    def f(x):
+    def f(x, n_episodes):
         s = set_hyper(state, x[name])
         if with_mu:
             s = s._replace(rho=s.rho._replace(mu=x["mu"]))
-        return _objective(learner.fit(s, _episode_dataset(x["J"], x["theta"])).rho)
+        return _objective(learner.fit(s, _episode_dataset(x["J"], x["theta"], n_episodes)).rho)
 
     x = {name: jnp.asarray(value), "J": j, "theta": th}
     return f, dict(x, mu=state.rho.mu) if with_mu else x
@@ -102,7 +104,7 @@ def test_pgpe_fit_gradient_wrt_step_eps_returns_thetas_and_mean(f64):
     f, x = _parameter_exploring_case(
         learner, lambda s, eps: s._replace(opt_state=AdaptiveStepState(s.opt_state.hyper.replace(eps=eps))), "eps", 0.3,
         with_mu=True)
-    g = _check(f, x)
+    g = _check(f, x, len(J))
     np.testing.assert_array_equal(np.asarray(g["J"])[6:], 0.0)  # invalid rows: no derivative, no NaN
     np.testing.assert_array_equal(np.asarray(g["theta"])[6:], 0.0)
 
@@ -110,14 +112,14 @@ def test_pgpe_fit_gradient_wrt_step_eps_returns_thetas_and_mean(f64):
 def test_reps_fit_gradient_wrt_kl_bound_returns_and_thetas(f64):
     learner = reps(_policy(), diag_gaussian_distribution(MU, STD), 0.7, 0.99)
     f, x = _parameter_exploring_case(learner, lambda s, eps: s._replace(hyper=s.hyper.replace(eps=eps)), "eps", 0.7)
-    g = _check(f, x)
+    g = _check(f, x, len(J))
     np.testing.assert_array_equal(np.asarray(g["J"])[6:], 0.0)
 
 
 def test_rwr_fit_gradient_wrt_beta_returns_and_thetas(f64):
     learner = rwr(_policy(), diag_gaussian_distribution(MU, STD), 0.7, 0.99)
     f, x = _parameter_exploring_case(learner, lambda s, b: s._replace(hyper=s.hyper.replace(beta=b)), "beta", 0.7)
-    g = _check(f, x)
+    g = _check(f, x, len(J))
     np.testing.assert_array_equal(np.asarray(g["J"])[6:], 0.0)
 
 
@@ -169,7 +171,7 @@ def test_reps_eta_value_is_the_bisection_bit_for_bit():
 G_CAP, G_CHUNK, LENGTHS = 20, 4, (3, 5, 1, 4)
 
 
-def _step_dataset(r, a):
+def _step_dataset(r, a, n_steps):
     rng = np.random.default_rng(7)
     n = sum(LENGTHS)
     s = np.full((G_CAP, 1), np.nan)
@@ -179,7 +181,7 @@ def _step_dataset(r, a):
     last[:n] = False
     last[np.cumsum(LENGTHS) - 1] = True
     steps = StepBuffer(jnp.asarray(s), a, r, jnp.zeros((G_CAP, 1)), jnp.zeros((G_CAP,), bool), jnp.asarray(last))
-    return Dataset(steps, jnp.asarray(n), EpisodeTable(jnp.zeros((6,)), ()), jnp.asarray(len(LENGTHS)))
+    return Dataset(steps, n_steps, EpisodeTable(jnp.zeros((6,)), ()), jnp.asarray(len(LENGTHS)))
 
 
 def _step_data():
@@ -199,10 +201,10 @@ def _gpomdp_objective(learner):
     """f(x) = v . params' of one GPOMDP fit; x: adaptive eps, rewards r, actions a, weights W."""
     state = learner.init(jax.random.PRNGKey(0))
 
-    def f(x):
+    def f(x, n_steps):
         s = GPOMDPState(state.params._replace(W=x["W"]),
                         AdaptiveStepState(state.opt_state.hyper.replace(eps=x["eps"])))
-        return _objective(learner.fit(s, _step_dataset(x["r"], x["a"])).params)
+        return _objective(learner.fit(s, _step_dataset(x["r"], x["a"], n_steps)).params)
 
     r, a = _step_data()
     return f, {"eps": jnp.asarray(0.01), "r": r, "a": a, "W": state.params.W}
@@ -210,24 +212,28 @@ def _gpomdp_objective(learner):
 
 def test_gpomdp_chunked_fit_gradient_wrt_step_eps_rewards_actions_and_weights(f64):
     f, x = _gpomdp_objective(_gpomdp(True, static_chunks=True))
-    g = _check(f, x)
     n = sum(LENGTHS)
+    g = _check(f, x, n)
     np.testing.assert_array_equal(np.asarray(g["r"])[n:], 0.0)  # garbage rows: zero, not NaN
     np.testing.assert_array_equal(np.asarray(g["a"])[n:], 0.0)
-    # forward mode works through the traced trip count of the default path too
+    # the default path (trip count ceil(n_steps / chunk), traced): forward mode works and agrees,
+    # reverse mode is what JAX refuses, hence static_chunks
     f_traced, _ = _gpomdp_objective(_gpomdp(True, static_chunks=False))
-    fwd = jax.jit(jax.jacfwd(f_traced))(x)
+    fwd = jax.jit(jax.jacfwd(f_traced))(x, jnp.asarray(n))
     for name in x:
         np.testing.assert_allclose(np.asarray(fwd[name]), np.asarray(g[name]), rtol=1e-10, atol=1e-13)
+    with pytest.raises(ValueError, match="Reverse-mode differentiation"):
+        jax.jit(jax.grad(f_traced)).trace(x, jnp.asarray(n))
 
 
 def test_gpomdp_static_chunks_give_the_traced_path_bit_for_bit(f64):
     """The same fitted parameters with and without ``static_chunks`` (textbook estimator here,
-    M-2018's above)."""
+    M-2018's above), n_steps traced."""
     r, a = _step_data()
     fitted = []
     for static in (False, True):
         learner = _gpomdp(False, static)
         state = learner.init(jax.random.PRNGKey(0))
-        fitted.append(np.asarray(ravel_pytree(jax.jit(learner.fit)(state, _step_dataset(r, a)).params)[0]))
+        fit = jax.jit(lambda n: learner.fit(state, _step_dataset(r, a, n)).params)
+        fitted.append(np.asarray(ravel_pytree(fit(jnp.asarray(sum(LENGTHS))))[0]))
     assert fitted[0].tobytes() == fitted[1].tobytes()
