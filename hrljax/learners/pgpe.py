@@ -12,8 +12,8 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from hrljax.distributions import Distribution
-from hrljax.learners.base import (Array, Dataset, Learner, PyTree, ascent_step, compute_dataset, policy_obs,
-                                  policy_params, valid_mask)
+from hrljax.learners.base import (Array, Dataset, Learner, PyTree, ascent_step, compute_dataset, finite_ratio,
+                                  policy_obs, policy_params, valid_mask)
 from hrljax.policies import DeterministicPolicy
 from hrljax.precision import compute_dtype, index_dtype, real_dtype
 
@@ -90,8 +90,7 @@ def pgpe_gradient(scores: Array, J: Array, mask: Array) -> Array:
     J = jnp.where(m, jnp.asarray(J, cd), 0.0)
     n = jnp.maximum(jnp.sum(m, dtype=index_dtype()), 1).astype(cd)
     s2 = jnp.square(scores)
-    b = (jnp.sum(J[:, None] * s2, axis=0) / n) / (jnp.sum(s2, axis=0) / n)
-    b = jnp.where(jnp.isfinite(b), b, 0.0)
+    b = finite_ratio(jnp.sum(J[:, None] * s2, axis=0) / n, jnp.sum(s2, axis=0) / n)
     terms = jnp.where(m[:, None], scores * (J[:, None] - b), 0.0)
     return jnp.sum(terms, axis=0) / n
 
@@ -124,7 +123,10 @@ def pgpe(policy: DeterministicPolicy, distribution: Distribution,
         def flat_score(theta):
             return jax.grad(lambda p: distribution.log_prob(unravel(p), theta))(flat)
 
-        scores = jax.vmap(flat_score)(table.info)
+        # invalid rows' thetas replaced by 0 first: their scores are discarded, but reverse mode
+        # would multiply the zero cotangent by NaN partials of garbage (NaN) there
+        thetas = jnp.where(mask[:, None], table.info, jnp.zeros((), table.info.dtype))
+        scores = jax.vmap(flat_score)(thetas)
         g = pgpe_gradient(scores, table.J, mask)
         rho, opt_state = ascent_step(optimizer, state.rho, state.opt_state, unravel(g))
         return state._replace(rho=rho, opt_state=opt_state)
