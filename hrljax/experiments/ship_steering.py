@@ -69,24 +69,39 @@ def cos_reward(dtheta):
     return jnp.cos(dtheta)
 
 
+ERROR_INTEGRALS = ("none", "low-episode", "episode")
+
+
+def steering_sign(convention: str) -> float:
+    """The sign of the low level's law ``a = sign |K| . (dtheta, EA)``: ``-1`` in the nautical
+    convention (theta grows clockwise), ``+1`` in the robotics one."""
+    return -1.0 if convention == "nautical" else 1.0
+
+
 def thesis_low_learner(algorithm: str, preset: Preset) -> Learner:
     """The thesis's low-level learner of ``algorithm`` in ``HIERARCHICAL``: PGPE over the gain(s)
-    of ``a = -|K| . s`` (sign flipped in the robotics convention), ``theta ~ N(0, (1e-3)^2 I)``,
-    adaptive step 5e-4 (H-PGPE, H-PI), or GPOMDP over ``a ~ N(w dtheta, (5e-3)^2)`` (H-GPOMDP)."""
+    of ``a = -|K| . s`` (sign flipped in the robotics convention, :func:`steering_sign`),
+    ``theta ~ N(0, (1e-3)^2 I)``, adaptive step 5e-4 (H-PGPE, H-PI), or GPOMDP over
+    ``a ~ N(w dtheta, (5e-3)^2)`` (H-GPOMDP)."""
     if algorithm == "h-gpomdp":
         low_policy = diag_gaussian(identity(1), np.zeros((1, 1)), 5e-3)
         return gpomdp(low_policy, adaptive_step(1e-3), LOW_GAMMA, aliasing=preset.gpomdp_aliasing)
     n = 2 if algorithm == "h-pi" else 1
-    sign = -1.0 if preset.convention == "nautical" else 1.0
-    return pgpe(abs_linear(identity(n), sign=sign), diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)),
-                adaptive_step(5e-4), LOW_GAMMA)
+    return pgpe(abs_linear(identity(n), sign=steering_sign(preset.convention)),
+                diag_gaussian_distribution(np.zeros(n), np.full(n, 1e-3)), adaptive_step(5e-4), LOW_GAMMA)
 
 
 def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
-                 precision: PrecisionLike = None, low_learner: Optional[Learner] = None) -> Experiment:
+                 precision: PrecisionLike = None, low_learner: Optional[Learner] = None,
+                 error_integral: str = "none") -> Experiment:
     """The thesis's two-level agent ``algorithm`` in ``HIERARCHICAL`` on ``domain``, compiled with
     ``precision`` (a name of :data:`hrljax.precision.PRECISIONS` or a
     :class:`~hrljax.precision.Precision`; ``None``: :func:`hrljax.compile_diagram`'s default).
+
+    ``error_integral`` (H-PI only): what H-PI's error accumulator ``ea`` integrates. ``"none"``
+    (the thesis runs): it has no alarm, so it is cleared every cycle and ``EA = 0``;
+    ``"low-episode"``: it wakes on ``low``'s alarm, so ``EA`` is the sum of ``dtheta`` over the
+    current low-level episode; ``"episode"``: over the whole env episode.
 
     ``low_learner``: a :class:`~hrljax.learners.Learner` replacing the low level's (same control
     block: horizon 100, a fit every 10 own episodes; its input is ``dtheta``, and ``(dtheta, EA)``
@@ -97,6 +112,11 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
         raise ValueError(f"hierarchical: low_learner must be an hrljax Learner, got {type(low_learner).__name__}")
     if algorithm not in HIERARCHICAL:
         raise ValueError(f"unknown hierarchical algorithm {algorithm!r}; choose one of {HIERARCHICAL}")
+    if error_integral not in ERROR_INTEGRALS:
+        raise ValueError(f"unknown error_integral {error_integral!r}; choose one of {ERROR_INTEGRALS}")
+    if error_integral != "none" and algorithm != "h-pi":
+        raise ValueError(f"error_integral={error_integral!r} needs the H-PI agent (it has the error accumulator), "
+                         f"not {algorithm!r}")
     if domain not in DOMAINS:
         raise ValueError(f"unknown domain {domain!r}; choose one of {DOMAINS}")
     p = get_preset(preset) if isinstance(preset, str) else preset
@@ -122,7 +142,12 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
     dg.add(function_block("f2", cos_reward, params="cos(dtheta)"), inputs=["f1"])
     low_inputs = ["f1"]
     if algorithm == "h-pi":
-        dg.add(error_accumulator("ea"), inputs=["f1"])  # no alarm: EA = 0, as in the thesis runs
+        if error_integral == "none":
+            dg.add(error_accumulator("ea"), inputs=["f1"])  # no alarm: EA = 0, as in the thesis runs
+        elif error_integral == "low-episode":
+            dg.add(error_accumulator("ea"), inputs=["f1"], alarms=["low"])
+        else:
+            dg.add(error_accumulator("ea", window="episode"), inputs=["f1"])
         low_inputs.append("ea")
     dg.add(low, inputs=low_inputs, reward="f2")
     return Experiment(name, domain, p.name, dg, env, d.learn_episodes, d.eval_episodes, precision=precision)
