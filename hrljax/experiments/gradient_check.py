@@ -65,7 +65,7 @@ def gradient_check(point=POINT, episodes: int = 1, cycles: int = 400, rel_step: 
         r = rollout(compiled, state, key, episodes=episodes, cycles=cycles, params=params)
         return jnp.mean(r.block_return["low"]), (r.length, r.block_episodes["low"], r.block_episodes["high"])
 
-    x0 = jnp.asarray(point, jnp.float64)
+    x0 = jnp.asarray(point, compiled.precision.compute)
     value_and_grad = jax.jit(jax.value_and_grad(run, has_aux=True))
     (f0, events0), g = value_and_grad(x0)
     forward = jax.jit(run)
