@@ -28,6 +28,12 @@ pumps energy in until ``E`` reaches the upright's.
 * ``flat``: one PGPE controller ``u = v . [f_swing, theta, theta_dot]`` (three gains, the same
   features, one law everywhere): the same information without the switch.
 
+What the decomposition leaves out: a controller is credited only with the rewards of the steps in
+its own mode, so the balancing controller is not charged for a fall that follows once it has
+lost the pendulum (the swing-up controller pays for it). A short own horizon for the balancer
+(20 steps), a long one for the swing-up (100: pumping pays off late) and a narrow guard keep that
+small; a hand-tuned law of this form (``w = 2``, ``k = (-10, -3)``) reaches ``J`` of about -130.
+
 :func:`pendulum_experiment` builds either; ``scripts/pendulum.py`` runs one with the protocol.
 """
 from __future__ import annotations
