@@ -12,6 +12,7 @@ from hrljax.learners.base import (
 )
 from hrljax.learners.cem import CEMState, cem, elite_mask
 from hrljax.learners.enac import enac, enac_natural_gradient
+from hrljax.learners.evosax_strategy import EvosaxState, evosax_strategy
 from hrljax.learners.fixed import FixedPolicyState, fixed_policy
 from hrljax.learners.gpomdp import GPOMDPState, episode_indices, gpomdp, gpomdp_gradient
 from hrljax.learners.pgpe import PGPEState, pgpe, pgpe_gradient
@@ -33,6 +34,7 @@ __all__ = [
     "Dataset",
     "ETA_MIN",
     "EpisodeTable",
+    "EvosaxState",
     "FixedPolicyState",
     "GPOMDPState",
     "HeldTransition",
@@ -49,6 +51,7 @@ __all__ = [
     "episode_indices",
     "episode_scores",
     "episode_sums",
+    "evosax_strategy",
     "fixed_policy",
     "gpomdp",
     "gpomdp_gradient",
