@@ -33,6 +33,7 @@ from hrljax.errors import ConfigError
 from hrljax.grid import grid_lanes, parse_assignment, parse_grid, value_lanes
 from hrljax.hyper import check_hyper_values, set_hyper
 from hrljax.experiments.arguments import OneLineParser, usage_error
+from hrljax.experiments.evosax_agents import check_evosax_algorithm, evosax_name
 from hrljax.experiments.presets import CLI_PRECISIONS, DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
 from hrljax.precision import get_precision
@@ -78,7 +79,10 @@ def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
     p = OneLineParser(prog=prog, description="Run one ship-steering campaign of the thesis (default: H-PGPE on the "
                 "small domain, 100 experiments x 25 epochs, the thesis protocol) and save its curves.")
     p.add_argument("--algorithm", default="h-pgpe", metavar="NAME",
-                   help=f"agent: one of {', '.join(ALGORITHMS)} (default h-pgpe)")
+                   help=f"agent: one of {', '.join(ALGORITHMS)} (default h-pgpe); or evosax-NAME (the flat PGPE "
+                   "baseline with an evosax strategy in place of PGPE) or h-evosax-NAME (H-PGPE with it at the low "
+                   "level), NAME a key of evosax.algorithms.distribution_based_algorithms, e.g. SNES, CMA_ES, Open_ES "
+                   "(needs the extra hrljax[evosax])")
     p.add_argument("--domain", default="small", metavar="NAME",
                    help=f"ship-steering domain: one of {', '.join(DOMAINS)} (default small)")
     p.add_argument("--experiments", type=int, default=100, help="independent experiments, vmapped (default 100)")
@@ -110,8 +114,9 @@ def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
 
 
 def _check(args, prog):
-    if args.algorithm not in ALGORITHMS:
-        usage_error(prog, f"unknown --algorithm {args.algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+    if evosax_name(args.algorithm) is None and args.algorithm not in ALGORITHMS:
+        usage_error(prog, f"unknown --algorithm {args.algorithm!r}; choose one of {', '.join(ALGORITHMS)}, "
+                    "evosax-NAME or h-evosax-NAME")
     if args.domain not in DOMAINS:
         usage_error(prog, f"unknown --domain {args.domain!r}; choose one of {', '.join(DOMAINS)}")
     if args.preset not in PRESETS:
@@ -231,6 +236,10 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
     args = build_parser(prog).parse_args(argv)
     _check(args, prog)
     enable_precision(args.precision)  # first, before any array is created
+    if evosax_name(args.algorithm) is not None:  # importing evosax creates arrays: after the x64 switch
+        problem = check_evosax_algorithm(args.algorithm)
+        if problem is not None:
+            usage_error(prog, problem)
     enable_compile_cache(not args.no_compile_cache)
     try:  # building the diagram checks the combination (no compilation yet)
         exp = experiment(args.algorithm, args.domain, args.preset, args.precision)

@@ -29,7 +29,7 @@ from hrljax.envs import ship_steering
 from hrljax.experiments.experiment import Experiment
 from hrljax.experiments.presets import Preset, get_preset
 from hrljax.features import Features, tiles
-from hrljax.learners import adaptive_step, gpomdp, pgpe, reps, rwr
+from hrljax.learners import Learner, adaptive_step, gpomdp, pgpe, reps, rwr
 from hrljax.policies import deterministic_linear, diag_gaussian
 from hrljax.precision import PrecisionLike, get_precision
 
@@ -80,7 +80,14 @@ def flat(algorithm: str = "gpomdp", domain: str = "small", preset: str | Preset 
         fit_every = n_episodes_per_fit
     if eval_episodes is not None:
         n_eval = eval_episodes
-    agent = control_block("agent", learner, horizon=env.horizon, n_episodes_per_fit=fit_every)
+    return flat_experiment(algorithm, learner, fit_every, n_eval, env, domain, p.name, learn_episodes, precision)
+
+
+def flat_experiment(algorithm: str, learner: Learner, n_episodes_per_fit: int, eval_episodes: int, env, domain: str,
+                    preset_name: str, learn_episodes: int, precision) -> Experiment:
+    """The flat diagram around ``learner``: one control block ``agent`` on the env state and reward
+    (horizon the env's, a fit every ``n_episodes_per_fit`` own episodes), named ``flat-<algorithm>-<domain>``."""
+    agent = control_block("agent", learner, horizon=env.horizon, n_episodes_per_fit=n_episodes_per_fit)
     dg = Diagram(f"flat-{algorithm}-{domain}")
     dg.add(agent, inputs=[Diagram.STATE], reward=Diagram.REWARD)
-    return Experiment(algorithm, domain, p.name, dg, env, learn_episodes, n_eval, precision=precision)
+    return Experiment(algorithm, domain, preset_name, dg, env, learn_episodes, eval_episodes, precision=precision)

@@ -262,6 +262,12 @@ def _fixed(label, built):
     return make
 
 
+def std_settable(cls) -> bool:
+    """Whether :func:`evosax_strategy`'s ``std`` can be set for the strategy class ``cls``: it has
+    ``params.std_init`` or a ``std_schedule`` constructor argument."""
+    return "std_schedule" in inspect.signature(cls.__init__).parameters or "std_init" in _param_fields(cls)
+
+
 def _std_override(label, cls, std, kwargs, params) -> dict:
     """The params override for ``std`` (``{"std_init": std}``), or ``{}`` after putting a constant
     ``std_schedule`` into the constructor's ``kwargs``; a ValueError when the strategy has neither."""
@@ -289,7 +295,14 @@ def _param_fields(cls) -> set:
 def _check_shapes(where, learner, n, P):
     """The strategy's state must have one flat mean ``[n]`` and its population ``[P, n]`` (evosax's
     multi-population strategies keep several means)."""
-    state = jax.eval_shape(learner.init, jax.random.PRNGKey(0))
+    try:
+        state = jax.eval_shape(learner.init, jax.random.PRNGKey(0))
+    except (ValueError, TypeError) as err:
+        if str(err).startswith("evosax_strategy"):
+            raise
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(f"{where}: the strategy cannot be initialised at a mean of shape ({n},) with a population "
+                         f"of {P}: {first}") from err
     mean_shape = tuple(state.strategy.mean.shape)
     if mean_shape != (n,) or tuple(state.population.shape) != (P, n):
         raise ValueError(f"{where}: the strategy's mean has shape {mean_shape} and its population "
