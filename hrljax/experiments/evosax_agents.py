@@ -10,8 +10,11 @@ Two algorithm families, NAME a key of ``evosax.algorithms.distribution_based_alg
   per epoch;
 * ``h-evosax-NAME``: the two-level H-PGPE agent with the strategy in place of the low level's PGPE:
   the same gain ``a = -|K| dtheta`` (sign flipped in the robotics convention), initial mean
-  ``K = 0`` and std 1e-3 (PGPE's ``N(0, (1e-3)^2)``), a population of 10 (the low level's fit
-  every 10 own episodes); the high level is H-PGPE's GPOMDP.
+  ``K = 0`` (PGPE's), std 0.05, a population of 10 (the low level's fit every 10 own episodes);
+  the high level is H-PGPE's GPOMDP. Not PGPE's std 1e-3: PGPE's adaptive step moves its mean by
+  0.022 per fit whatever its std, whereas an evolution strategy's steps scale with its std (SNES
+  from 1e-3: mean |K| 0.003 after about 30 generations; from 0.05: 0.33). 0.05 is the std floor
+  docs/learners.md gives CEM on this low level for the same reason.
 
 The strategy's other hyper-parameters are evosax's defaults; strategies without an initial std
 to set (``params.std_init`` or a ``std_schedule`` argument) start from evosax's default std.
@@ -30,7 +33,7 @@ from hrljax.precision import PrecisionLike, get_precision
 FLAT_PREFIX = "evosax-"
 HIERARCHICAL_PREFIX = "h-evosax-"
 FLAT_STD, FLAT_POPULATION, FLAT_EVAL_EPISODES = 0.4, 20, 20
-LOW_STD, LOW_POPULATION = 1e-3, 10
+LOW_STD, LOW_POPULATION = 0.05, 10
 
 
 def evosax_name(algorithm: str) -> Optional[str]:
