@@ -12,9 +12,10 @@ Two algorithm families, NAME a key of ``evosax.algorithms.distribution_based_alg
   the same gain ``a = -|K| dtheta`` (sign flipped in the robotics convention), initial mean
   ``K = 0`` (PGPE's), std 0.05, a population of 10 (the low level's fit every 10 own episodes);
   the high level is H-PGPE's GPOMDP. Not PGPE's std 1e-3: PGPE's adaptive step moves its mean by
-  0.022 per fit whatever its std, whereas an evolution strategy's steps scale with its std (SNES
-  from 1e-3: mean |K| 0.003 after about 30 generations; from 0.05: 0.33). 0.05 is the std floor
-  docs/learners.md gives CEM on this low level for the same reason.
+  0.022 per fit whatever its std, whereas an evolution strategy's steps scale with its std
+  (measured with SNES, 8 experiments, 2 epochs of 60 learning episodes: mean |K| 0.003 from std
+  1e-3, 0.33 from 0.05). 0.05 is the std floor docs/learners.md gives CEM on this low level for
+  the same reason.
 
 The strategy's other hyper-parameters are evosax's defaults; strategies without an initial std
 to set (``params.std_init`` or a ``std_schedule`` argument) start from evosax's default std.
