@@ -47,7 +47,7 @@ import numpy as np
 
 from hrljax.learners.base import Array, Dataset, Learner, PyTree, compute_dataset, policy_obs, policy_params, valid_mask
 from hrljax.policies import DeterministicPolicy
-from hrljax.precision import compute_dtype, index_dtype, real_dtype
+from hrljax.precision import FLOAT32, compute_dtype, index_dtype, real_dtype
 
 # the fields of an evosax strategy state that describe its search distribution (those present);
 # the rest is bookkeeping (best so far, counters, optimiser moments), not ``learned``
@@ -244,7 +244,7 @@ def _maker(label, cls, population_size, n, kwargs):
             made[dtype] = build(dtype)
         return made[dtype]
 
-    build(np.dtype(np.float32))  # a bad argument fails now, not at the first trace
+    build(np.dtype(FLOAT32.compute))  # a bad argument fails now, not at the first trace
     return make
 
 
