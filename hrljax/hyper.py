@@ -126,6 +126,22 @@ def _replace_in_block(block_state, values: dict):
     return jax.tree_util.tree_map(swap, block_state, is_leaf=_is_container)
 
 
+def own_state(diagram, states: dict, name: str):
+    """Block ``name``'s state without the states of the blocks inside it (a selector's ``inner``:
+    those are blocks of their own, addressed by their own names)."""
+    st = diagram.state_of(states, name)
+    return st._replace(inner={}) if diagram.all_blocks()[name].inner else st
+
+
+def replace_hyper(diagram, states: dict, block: str, values: dict) -> dict:
+    """``states`` with block ``block``'s hyper-parameters ``{PARAM: value}`` replaced (each value
+    cast to its leaf's dtype and broadcast to its shape; values may be traced)."""
+    new = _replace_in_block(own_state(diagram, states, block), values)
+    if diagram.all_blocks()[block].inner:
+        new = new._replace(inner=diagram.state_of(states, block).inner)
+    return diagram.with_state(states, block, new)
+
+
 def _split(name: str):
     block, dot, param = name.partition(".")
     if not dot or not block or not param:
@@ -143,7 +159,7 @@ def hyper_names(compiled, lane=None) -> dict:
     lane = _abstract_lane(compiled) if lane is None else lane
     out = {}
     for block in compiled.diagram.all_blocks():
-        for param, leaf in block_hyper(compiled.diagram.state_of(lane.blocks, block)).items():
+        for param, leaf in block_hyper(own_state(compiled.diagram, lane.blocks, block)).items():
             out[f"{block}.{param}"] = jax.ShapeDtypeStruct(leaf.shape, leaf.dtype)
     return out
 
@@ -170,7 +186,7 @@ def check_hyper_values(compiled, values: Mapping[str, Any]) -> None:
     check_hyper_names(compiled, values, lane)
     for name, v in values.items():
         block, param = _split(name)
-        if block_hyper(compiled.diagram.state_of(lane.blocks, block), positive=True)[param] and not np.all(np.asarray(v) > 0):
+        if block_hyper(own_state(compiled.diagram, lane.blocks, block), positive=True)[param] and not np.all(np.asarray(v) > 0):
             raise ConfigError(f"hyper-parameter {name}: must be > 0, got {np.asarray(v).tolist()}")
 
 
@@ -184,7 +200,7 @@ def _found(diagram, states: dict, block: str, params) -> dict:
     """``block_hyper`` of ``block``, checked to hold every one of ``params``."""
     if diagram.owner(block) not in states:
         raise ConfigError(f"hyper-parameter {block}.{params[0]}: no block {block!r} in the diagram")
-    found = block_hyper(diagram.state_of(states, block))
+    found = block_hyper(own_state(diagram, states, block))
     for param in params:
         if param not in found:
             raise ConfigError(f"hyper-parameter {block}.{param}: block {block!r} has none named {param!r} "
@@ -207,5 +223,5 @@ def set_hyper(state, diagram, values: Mapping[str, Any]):
     for block, params in by_block.items():
         _found(diagram, blocks, block, list(params))
         lanes = {p: np.broadcast_to(np.asarray(v), (n,)) for p, v in params.items()}
-        blocks = diagram.with_state(blocks, block, _replace_in_block(diagram.state_of(blocks, block), lanes))
+        blocks = replace_hyper(diagram, blocks, block, lanes)
     return state._replace(blocks=blocks)

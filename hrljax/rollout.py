@@ -37,7 +37,7 @@ from hrljax.blocks.control import ControlState
 from hrljax.blocks.placeholders import STATE
 from hrljax.compile import CompiledDiagram, LaneState, _reward_alarm
 from hrljax.errors import ConfigError
-from hrljax.hyper import _found, _replace_in_block, _split
+from hrljax.hyper import _found, _split, replace_hyper
 from hrljax.parameters import with_learned
 from hrljax.precision import compute_dtype, index_dtype, within
 
@@ -88,7 +88,7 @@ def with_params(state: LaneState, diagram, params: Mapping = None, hyper: Mappin
     blocks = dict(state.blocks)
     for block, values in by_block.items():
         _found(diagram, blocks, block, list(values))
-        blocks = diagram.with_state(blocks, block, _replace_in_block(diagram.state_of(blocks, block), values))
+        blocks = replace_hyper(diagram, blocks, block, values)
     return state._replace(blocks=blocks)
 
 

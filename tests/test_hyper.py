@@ -121,3 +121,23 @@ def test_parsing_assignments_and_grids():
         parse_grid("high.eps=5,5.0")
     with pytest.raises(ConfigError, match="empty"):
         parse_grid("high.eps=5,,6")
+
+
+def test_blocks_inside_a_selector_have_their_own_hyper_parameters():
+    """A selector's state holds its inner blocks' states; each inner block is addressed by its own
+    name, and the selector has none of theirs (it used to collect both controllers' ``eps`` and
+    refuse them as a clash)."""
+    from hrljax import Runner, compile_diagram
+    from hrljax.experiments.mode_switching import mode_switching_experiment
+    from hrljax.hyper import get_hyper, hyper_names, set_hyper
+
+    ex = mode_switching_experiment(high="q")
+    compiled = compile_diagram(ex.diagram, ex.env)
+    names = hyper_names(compiled)
+    assert {"left.eps", "right.eps"} <= set(names)
+    assert not [n for n in names if n.startswith("sel.")]
+    state = Runner(compiled, n_experiments=2).init()
+    before = np.asarray(get_hyper(state, ex.diagram, "right.eps"))
+    new = set_hyper(state, ex.diagram, {"left.eps": [2.0, 3.0]})
+    np.testing.assert_allclose(get_hyper(new, ex.diagram, "left.eps"), [2.0, 3.0])
+    np.testing.assert_array_equal(get_hyper(new, ex.diagram, "right.eps"), before)
