@@ -58,7 +58,8 @@ def test_the_low_level_learns_in_the_compiled_vmapped_two_level_agent():
     ("evosax-", "unknown evosax strategy '' in --algorithm evosax-"),
     ("evosax-RandomSearch", "evosax_strategy('RandomSearch'): its constructor refused"),
 ])
-def test_bad_strategy_names_exit_2_with_one_line(tmp_path, capsys, algorithm, words):
+def test_bad_strategy_names_exit_2_with_one_line(tmp_path, capsys, algorithm, words, x64):
+    # x64: main() switches x64 on for its default float64 before it reads the name; the fixture restores it
     with pytest.raises(SystemExit) as e:
         main(["--algorithm", algorithm, "--experiments", "1", "--out", str(tmp_path / "never")])
     assert e.value.code == 2
@@ -67,7 +68,7 @@ def test_bad_strategy_names_exit_2_with_one_line(tmp_path, capsys, algorithm, wo
     assert not (tmp_path / "never").exists()
 
 
-def test_without_evosax_the_command_line_exits_2_with_one_line(tmp_path, capsys, monkeypatch):
+def test_without_evosax_the_command_line_exits_2_with_one_line(tmp_path, capsys, monkeypatch, x64):
     monkeypatch.setitem(sys.modules, "evosax", None)
     monkeypatch.setitem(sys.modules, "evosax.algorithms", None)
     with pytest.raises(SystemExit) as e:
