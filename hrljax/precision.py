@@ -136,6 +136,23 @@ def as_compute(x) -> jax.Array:
     return jnp.asarray(x, compute_dtype())
 
 
+def cast_numbers(tree: Any, floating) -> Any:
+    """``tree`` with floating leaves cast to ``floating``, signed integer leaves to the index dtype
+    and no leaf weakly typed (bool, unsigned and key leaves keep their dtype): what a foreign
+    library's state (a gymnax env's, an evosax strategy's) becomes inside a diagram, so that its
+    dtypes stay the same from one step or fit to the next."""
+
+    def cast(x):
+        x = jnp.asarray(x)
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            return x.astype(floating)
+        if jnp.issubdtype(x.dtype, jnp.signedinteger):
+            return x.astype(index_dtype())
+        return x.astype(x.dtype)
+
+    return jax.tree_util.tree_map(cast, tree)
+
+
 def cast_floats(tree: Any, dtype) -> Any:
     """``tree`` with every floating-point leaf cast to ``dtype`` (other leaves unchanged)."""
 

@@ -47,7 +47,7 @@ import numpy as np
 from hrljax.envs.base import Environment
 from hrljax.envs.contract import check_env
 from hrljax.errors import EnvContractError
-from hrljax.precision import index_dtype, real_dtype
+from hrljax.precision import cast_numbers, index_dtype, real_dtype
 
 INSTALL_HINT = "pip install 'hrljax[gymnax]' (or pip install 'gymnax>=1.0,<2')"
 
@@ -64,17 +64,8 @@ def import_gymnax():
 
 def to_policy_dtypes(tree: Any) -> Any:
     """``tree`` with floating leaves in the real dtype and signed integer leaves in the index dtype
-    (bool, unsigned and key leaves unchanged)."""
-
-    def cast(x):
-        x = jnp.asarray(x)
-        if jnp.issubdtype(x.dtype, jnp.floating):
-            return x.astype(real_dtype())
-        if jnp.issubdtype(x.dtype, jnp.signedinteger):
-            return x.astype(index_dtype())
-        return x
-
-    return jax.tree_util.tree_map(cast, tree)
+    (:func:`hrljax.precision.cast_numbers`)."""
+    return cast_numbers(tree, real_dtype())
 
 
 def _gymnax_width():

@@ -32,7 +32,7 @@ from hrljax.compile_cache import cache_dir, enable_compile_cache
 from hrljax.errors import ConfigError
 from hrljax.grid import grid_lanes, parse_assignment, parse_grid, value_lanes
 from hrljax.hyper import check_hyper_values, set_hyper
-from hrljax.experiments.arguments import OneLineParser, usage_error
+from hrljax.experiments.arguments import OneLineParser, check_run_arguments, usage_error
 from hrljax.experiments.evosax_agents import check_evosax_algorithm, evosax_name
 from hrljax.experiments.presets import CLI_PRECISIONS, DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
@@ -122,15 +122,7 @@ def _check(args, prog):
     if args.preset not in PRESETS:
         usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
     check_precision_argument(args.precision, prog)
-    if args.experiments < 1:
-        usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
-    if args.epochs < 0:
-        usage_error(prog, f"--epochs must be >= 0, got {args.epochs}")
-    if args.first_experiment < 0:
-        usage_error(prog, f"--first-experiment must be >= 0, got {args.first_experiment}")
-    for flag, value in (("--learn-episodes", args.learn_episodes), ("--eval-episodes", args.eval_episodes)):
-        if value is not None and value < 1:
-            usage_error(prog, f"{flag} must be >= 1, got {value}")
+    check_run_arguments(args, prog)
     if len(args.grid) > 1:
         usage_error(prog, "--grid may be given once (one hyper-parameter per grid)")
     try:

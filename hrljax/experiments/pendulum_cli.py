@@ -20,7 +20,7 @@ import numpy as np
 
 from hrljax.checkpoint import write_json, write_npz
 from hrljax.compile_cache import cache_dir, enable_compile_cache
-from hrljax.experiments.arguments import OneLineParser, usage_error
+from hrljax.experiments.arguments import OneLineParser, check_run_arguments, usage_error
 from hrljax.experiments.cli import (_umask, _writable_parent, add_compile_cache_argument, add_precision_argument,
                                     check_precision_argument, commit_results, enable_precision, versions)
 from hrljax.experiments.pendulum import AGENTS, pendulum_experiment
@@ -57,15 +57,7 @@ def _check(args, prog: str) -> None:
     if args.agent not in AGENTS:
         usage_error(prog, f"unknown --agent {args.agent!r}; choose one of {', '.join(AGENTS)}")
     check_precision_argument(args.precision, prog)
-    if args.experiments < 1:
-        usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
-    if args.epochs < 0:
-        usage_error(prog, f"--epochs must be >= 0, got {args.epochs}")
-    if args.first_experiment < 0:
-        usage_error(prog, f"--first-experiment must be >= 0, got {args.first_experiment}")
-    for flag, value in (("--learn-episodes", args.learn_episodes), ("--eval-episodes", args.eval_episodes)):
-        if value is not None and value < 1:
-            usage_error(prog, f"{flag} must be >= 1, got {value}")
+    check_run_arguments(args, prog)
 
 
 def learned_means(res, exp) -> dict:

@@ -47,7 +47,7 @@ import numpy as np
 
 from hrljax.learners.base import Array, Dataset, Learner, PyTree, compute_dataset, policy_obs, policy_params, valid_mask
 from hrljax.policies import DeterministicPolicy
-from hrljax.precision import FLOAT32, compute_dtype, index_dtype, real_dtype
+from hrljax.precision import FLOAT32, cast_numbers, compute_dtype, index_dtype, real_dtype
 
 # the fields of an evosax strategy state that describe its search distribution (those present);
 # the rest is bookkeeping (best so far, counters, optimiser moments), not ``learned``
@@ -212,17 +212,8 @@ def evosax_strategy(name_or_strategy, policy: DeterministicPolicy, mean, populat
 def _canonical(tree: PyTree) -> PyTree:
     """``tree`` with floating leaves in the compute dtype, signed integers in the index dtype and
     nothing weakly typed (evosax returns Python-scalar-born weak leaves, whose types would change
-    from one fit to the next)."""
-
-    def cast(x):
-        x = jnp.asarray(x)
-        if jnp.issubdtype(x.dtype, jnp.floating):
-            return x.astype(compute_dtype())
-        if jnp.issubdtype(x.dtype, jnp.signedinteger):
-            return x.astype(index_dtype())
-        return x.astype(x.dtype)
-
-    return jax.tree_util.tree_map(cast, tree)
+    from one fit to the next): :func:`hrljax.precision.cast_numbers`."""
+    return cast_numbers(tree, compute_dtype())
 
 
 def _maker(label, cls, population_size, n, kwargs):
