@@ -14,7 +14,7 @@ import pytest
 
 from hrljax import Runner, compile_diagram, precision
 from hrljax.errors import PrecisionError
-from hrljax.experiments.ship_steering import experiment
+from hrljax.experiments.catalog import experiment
 
 LIBRARY = pathlib.Path(__file__).resolve().parents[1] / "hrljax"
 DTYPE_LITERAL = re.compile(r"\b(?:jnp|np|numpy|jax\.numpy)\.(?:float16|bfloat16|float32|float64|int8|int16|int32|int64)\b"

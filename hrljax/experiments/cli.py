@@ -35,7 +35,8 @@ from hrljax.hyper import check_hyper_values, set_hyper
 from hrljax.experiments.arguments import OneLineParser, check_run_arguments, usage_error
 from hrljax.experiments.evosax_agents import check_evosax_algorithm, evosax_name
 from hrljax.experiments.presets import CLI_PRECISIONS, DEFAULT_PRECISION, PRESETS
-from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS, experiment
+from hrljax.experiments.catalog import experiment
+from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS
 from hrljax.precision import get_precision
 
 

@@ -23,7 +23,6 @@ from hrljax.distributions import diag_gaussian_distribution
 from hrljax.envs import Environment, ship_steering
 from hrljax.envs.ship_steering import wrap_angle
 from hrljax.experiments.experiment import Experiment
-from hrljax.experiments.flat import flat
 from hrljax.experiments.presets import Preset, get_preset
 from hrljax.features import constant, identity
 from hrljax.learners import Learner, adaptive_step, gpomdp, pgpe
@@ -155,19 +154,3 @@ def hierarchical(algorithm: str = "h-pgpe", domain: str = "small", preset: str |
 
 FLAT = ("gpomdp", "pgpe", "reps", "rwr")
 ALGORITHMS = HIERARCHICAL + FLAT
-
-
-def experiment(algorithm: str = "h-pgpe", domain: str = "small", preset: str | Preset = "thesis",
-               precision: PrecisionLike = None) -> Experiment:
-    """Any ship-steering experiment of the thesis by name: hierarchical (``h-*``) or flat, compiled
-    with ``precision`` (see :func:`hierarchical`); also ``evosax-NAME`` / ``h-evosax-NAME``, an
-    evosax strategy in place of PGPE (:mod:`hrljax.experiments.evosax_agents`, needs evosax)."""
-    from hrljax.experiments.evosax_agents import evosax_experiment, evosax_name
-
-    if evosax_name(algorithm) is not None:
-        return evosax_experiment(algorithm, domain, preset, precision)
-    if algorithm in HIERARCHICAL:
-        return hierarchical(algorithm, domain, preset, precision)
-    if algorithm in FLAT:
-        return flat(algorithm, domain, preset, precision=precision)
-    raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {ALGORITHMS}, evosax-NAME or h-evosax-NAME")
