@@ -72,8 +72,10 @@ def lookup(diagram: Diagram, states: dict, name: str):
     return diagram.state_of(states, name)
 
 
-def _reward_alarm(diagram: Diagram, name: str, states: dict, skip=frozenset()):
-    """Reward and alarm of ``name`` from its sources, ignoring sources in ``skip``."""
+def reward_and_alarm(diagram: Diagram, name: str, states: dict, skip=frozenset()):
+    """``(reward, alarm)`` block ``name`` reads from its sources in ``states`` (the first element
+    of its reward source's output, 0 without one; the OR of its alarm sources' alarms), ignoring
+    sources in ``skip``."""
     reward_src = diagram.reward_source(name)
     if reward_src and reward_src not in skip:
         reward = jnp.ravel(lookup(diagram, states, reward_src).output)[0].astype(real_dtype())
@@ -89,7 +91,7 @@ def _reward_alarm(diagram: Diagram, name: str, states: dict, skip=frozenset()):
 
 def _ctx(diagram: Diagram, name: str, states: dict, lane: LaneState, active, key, learn: bool,
          deterministic=False) -> Context:
-    reward, alarm = _reward_alarm(diagram, name, states)
+    reward, alarm = reward_and_alarm(diagram, name, states)
     if not diagram.alarms.get(name, []):
         alarm = jnp.ones((), bool)
     block = diagram.blocks[name]
@@ -98,7 +100,7 @@ def _ctx(diagram: Diagram, name: str, states: dict, lane: LaneState, active, key
         members = frozenset(b.name for b in block.inner)
         inner = {}
         for b in block.inner:
-            r, a = _reward_alarm(diagram, b.name, states, skip=members)
+            r, a = reward_and_alarm(diagram, b.name, states, skip=members)
             src = diagram.reward_source(b.name)
             alarm_srcs = diagram.alarms.get(b.name, [])
             inner[b.name] = InnerContext(

@@ -208,19 +208,34 @@ def _found(diagram, states: dict, block: str, params) -> dict:
     return found
 
 
+def _by_block(values: Mapping[str, Any]) -> dict:
+    """``{"BLOCK.PARAM": v}`` -> ``{BLOCK: {PARAM: v}}``."""
+    by_block: dict = {}
+    for name, v in values.items():
+        block, param = _split(name)
+        by_block.setdefault(block, {})[param] = v
+    return by_block
+
+
+def set_lane_hyper(state, diagram, values: Mapping[str, Any]):
+    """One lane's ``state`` with hyper-parameters ``{"BLOCK.PARAM": v}`` replaced; the values may be
+    traced (e.g. the argument of a function being differentiated, :func:`hrljax.rollout.rollout`)."""
+    blocks = dict(state.blocks)
+    for block, params in _by_block(values).items():
+        _found(diagram, blocks, block, list(params))
+        blocks = replace_hyper(diagram, blocks, block, params)
+    return state._replace(blocks=blocks)
+
+
 def set_hyper(state, diagram, values: Mapping[str, Any]):
     """``state`` (batched, ``[lanes, ...]`` leaves) with hyper-parameters replaced.
 
     ``values``: ``{"BLOCK.PARAM": v}`` with ``v`` a number (every lane) or an array ``[lanes]``
     (one value per lane); each is cast to the leaf's dtype.
     """
-    by_block: dict = {}
-    for name, v in values.items():
-        block, param = _split(name)
-        by_block.setdefault(block, {})[param] = v
     blocks = dict(state.blocks)
     n = state.t.shape[0]
-    for block, params in by_block.items():
+    for block, params in _by_block(values).items():
         _found(diagram, blocks, block, list(params))
         lanes = {p: np.broadcast_to(np.asarray(v), (n,)) for p, v in params.items()}
         blocks = replace_hyper(diagram, blocks, block, lanes)

@@ -35,9 +35,9 @@ import jax.numpy as jnp
 
 from hrljax.blocks.control import ControlState
 from hrljax.blocks.placeholders import STATE
-from hrljax.compile import CompiledDiagram, LaneState, _reward_alarm
+from hrljax.compile import CompiledDiagram, LaneState, reward_and_alarm
 from hrljax.errors import ConfigError
-from hrljax.hyper import _found, _split, replace_hyper
+from hrljax.hyper import set_lane_hyper
 from hrljax.parameters import with_learned
 from hrljax.precision import compute_dtype, index_dtype, within
 
@@ -81,15 +81,7 @@ def with_params(state: LaneState, diagram, params: Mapping = None, hyper: Mappin
     (``{"BLOCK.PARAM": value}``) put in; the values may be traced."""
     for name, p in (params or {}).items():
         state = with_learned(state, diagram, name, p)
-    by_block: dict = {}
-    for name, v in (hyper or {}).items():
-        block, param = _split(name)
-        by_block.setdefault(block, {})[param] = v
-    blocks = dict(state.blocks)
-    for block, values in by_block.items():
-        _found(diagram, blocks, block, list(values))
-        blocks = replace_hyper(diagram, blocks, block, values)
-    return state._replace(blocks=blocks)
+    return set_lane_hyper(state, diagram, hyper or {})
 
 
 class _Tally(NamedTuple):
@@ -114,7 +106,7 @@ def _own_return(diagram, name, before: LaneState, after: LaneState):
     the block read)."""
     old = diagram.state_of(before.blocks, name).core
     new = diagram.state_of(after.blocks, name)
-    reward, _ = _reward_alarm(diagram, name, after.blocks)
+    reward, _ = reward_and_alarm(diagram, name, after.blocks)
     ended = new.core.recorded & (new.alarm | after.last)
     return ended, old.ep_return + old.ep_discount * reward.astype(old.ep_return.dtype)
 

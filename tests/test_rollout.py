@@ -73,6 +73,8 @@ def test_rollout_errors_name_the_argument(line):
         with_learned(state, dg, "pilot", jnp.zeros((3,)))
     with pytest.raises(ConfigError, match="no block 'nope'"):
         with_learned(state, dg, "nope", jnp.zeros((1,)))
+    with pytest.raises(ConfigError, match="pilot.eps: block 'pilot' has none named 'eps'"):
+        rollout(compiled, state, jax.random.PRNGKey(0), episodes=1, hyper={"pilot.eps": 1.0})
 
 
 @pytest.fixture(scope="module")
