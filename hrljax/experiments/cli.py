@@ -32,7 +32,7 @@ from hrljax.compile_cache import cache_dir, enable_compile_cache
 from hrljax.errors import ConfigError
 from hrljax.grid import grid_lanes, parse_assignment, parse_grid, value_lanes
 from hrljax.hyper import check_hyper_values, set_hyper
-from hrljax.experiments.arguments import OneLineParser, check_run_arguments, usage_error
+from hrljax.experiments.arguments import OneLineParser, add_run_arguments, check_run_arguments, usage_error
 from hrljax.experiments.evosax_agents import check_evosax_algorithm, evosax_name
 from hrljax.experiments.presets import CLI_PRECISIONS, DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.catalog import experiment
@@ -86,13 +86,7 @@ def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
                    "(needs the extra hrljax[evosax])")
     p.add_argument("--domain", default="small", metavar="NAME",
                    help=f"ship-steering domain: one of {', '.join(DOMAINS)} (default small)")
-    p.add_argument("--experiments", type=int, default=100, help="independent experiments, vmapped (default 100)")
-    p.add_argument("--epochs", type=int, default=25, help="epochs of learning; evaluations = epochs + 1 (default 25)")
-    p.add_argument("--seed", type=int, default=0, help="experiment i uses fold_in(PRNGKey(seed), i) (default 0)")
-    p.add_argument("--first-experiment", type=int, default=0,
-                   help="index of the first experiment, to split a sweep (default 0)")
-    p.add_argument("--out", default="results", help="output directory; results go to OUT/<algorithm>-<domain>/ "
-                   "(default results)")
+    add_run_arguments(p, epochs=25, results="<algorithm>-<domain>")
     p.add_argument("--preset", default="thesis", metavar="NAME",
                    help=f"options: {', '.join(PRESETS)} — thesis-era maths or the corrected one (default thesis)")
     p.add_argument("--learn-episodes", type=int, default=None,

@@ -20,7 +20,7 @@ import numpy as np
 
 from hrljax.checkpoint import write_json, write_npz
 from hrljax.compile_cache import cache_dir, enable_compile_cache
-from hrljax.experiments.arguments import OneLineParser, check_run_arguments, usage_error
+from hrljax.experiments.arguments import OneLineParser, add_run_arguments, check_run_arguments, usage_error
 from hrljax.experiments.cli import (_umask, _writable_parent, add_compile_cache_argument, add_precision_argument,
                                     check_precision_argument, commit_results, enable_precision, versions)
 from hrljax.experiments.pendulum import AGENTS, pendulum_experiment
@@ -35,13 +35,7 @@ def build_parser(prog: str = "pendulum.py") -> OneLineParser:
                       "swing-up/balance selector, or one flat PGPE controller) and save their curves.")
     p.add_argument("--agent", default="hierarchical", metavar="NAME",
                    help=f"agent: one of {', '.join(AGENTS)} (default hierarchical)")
-    p.add_argument("--experiments", type=int, default=100, help="independent experiments, vmapped (default 100)")
-    p.add_argument("--epochs", type=int, default=20, help="epochs of learning; evaluations = epochs + 1 (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="experiment i uses fold_in(PRNGKey(seed), i) (default 0)")
-    p.add_argument("--first-experiment", type=int, default=0,
-                   help="index of the first experiment, to split a sweep (default 0)")
-    p.add_argument("--out", default="results", help="output directory; results go to OUT/pendulum-<agent>/ "
-                   "(default results)")
+    add_run_arguments(p, epochs=20, results="pendulum-<agent>")
     p.add_argument("--learn-episodes", type=int, default=None, help="env episodes per learning run (default 50)")
     p.add_argument("--eval-episodes", type=int, default=None, help="env episodes per evaluation run (default 10)")
     add_precision_argument(p)

@@ -36,7 +36,7 @@ from typing import List, Optional, Sequence
 from hrljax.experiments.campaign_runs import precheck_resume, run_campaign
 from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.report import build_report
-from hrljax.experiments.arguments import OneLineParser, usage_error
+from hrljax.experiments.arguments import OneLineParser, check_run_arguments, usage_error
 from hrljax.experiments.thesis_campaigns import Campaign, campaigns
 
 
@@ -95,13 +95,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
         usage_error(prog, f"unknown --preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
     check_precision_argument(args.precision, prog)
     selected = select(args.campaigns, args.preset, prog, args.precision)
-    if args.experiments < 1:
-        usage_error(prog, f"--experiments must be >= 1, got {args.experiments}")
-    if args.epochs < 0:
-        usage_error(prog, f"--epochs must be >= 0, got {args.epochs}")
-    for flag, value in (("--learn-episodes", args.learn_episodes), ("--eval-episodes", args.eval_episodes)):
-        if value is not None and value < 1:
-            usage_error(prog, f"{flag} must be >= 1, got {value}")
+    check_run_arguments(args, prog)
     if args.sync_every < 1:
         usage_error(prog, f"--sync-every must be >= 1, got {args.sync_every}")
     try:
