@@ -21,19 +21,19 @@ import argparse
 import json
 import os
 import shutil
-import tempfile
 from typing import Optional, Sequence
 
 import numpy as np
 
-from hrljax import _xla_flags
 from hrljax.checkpoint import write_npz
-from hrljax.compile_cache import cache_dir, enable_compile_cache
+from hrljax.compile_cache import enable_compile_cache
 from hrljax.errors import ConfigError
 from hrljax.grid import grid_lanes, parse_assignment, parse_grid, value_lanes
 from hrljax.hyper import check_hyper_values, set_hyper
 from hrljax.experiments.arguments import OneLineParser, add_run_arguments, check_run_arguments, usage_error
 from hrljax.experiments.evosax_agents import check_evosax_algorithm, evosax_name
+from hrljax.experiments.result_dirs import (commit_results, finite_experiments, run_summary, staging, writable_parent,
+                                            write_metrics)
 from hrljax.experiments.presets import CLI_PRECISIONS, DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.catalog import experiment
 from hrljax.experiments.ship_steering import ALGORITHMS, DOMAINS
@@ -66,14 +66,6 @@ def add_compile_cache_argument(p: argparse.ArgumentParser) -> None:
                    help="do not use JAX's persistent compilation cache (default: on, in $XDG_CACHE_HOME/hrljax/jax "
                    "or ~/.cache/hrljax/jax; $JAX_COMPILATION_CACHE_DIR if set; HRLJAX_COMPILE_CACHE=0 also switches "
                    "it off)")
-
-
-def versions() -> dict:
-    """The ``jax`` and ``jaxlib`` versions (bit-for-bit claims hold per XLA version)."""
-    import jax
-    import jaxlib
-
-    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__}
 
 
 def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
@@ -132,22 +124,6 @@ def _check(args, prog):
         usage_error(prog, f"--grid {args.grid[0]} and --set {args.grid[0]}: give the hyper-parameter once")
 
 
-def _writable_parent(out: str, prog: str) -> bool:
-    """Make sure ``out`` exists and is writable; returns whether we created it."""
-    created = False
-    try:
-        if not os.path.isdir(out):
-            if os.path.exists(out):
-                raise OSError(f"{out!r} exists and is not a directory")
-            os.makedirs(out)
-            created = True
-        probe = tempfile.mkdtemp(prefix=".probe-", dir=out)
-        os.rmdir(probe)
-    except OSError as err:
-        usage_error(prog, f"--out {out!r} cannot be written: {err.strerror if err.strerror else err}")
-    return created
-
-
 def save_results(res, exp, args, target: str, extra: Optional[dict] = None) -> None:
     """Write the results into a temporary directory next to ``target``, then move it in place."""
     commit_results(stage_results(res, exp, args, target, extra), target)
@@ -158,16 +134,10 @@ def stage_results(res, exp, args, target: str, extra: Optional[dict] = None) -> 
     ``extra``: more ``summary.json`` entries (the overrides, the grid value)."""
     from hrljax.plotting import plot_run
 
-    parent = os.path.dirname(os.path.abspath(target))
-    tmp = tempfile.mkdtemp(prefix=".tmp-", dir=parent)
-    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private (0700); results are ordinary directories
-    try:
+    with staging(target) as tmp:
         precision = get_precision(getattr(res, "precision", None) or exp.precision)
-        real = np.dtype(precision.real)
-        write_npz(os.path.join(tmp, "metrics.npz"), {"J": res.J.astype(real), "L": res.L.astype(real)})
-        finite = np.all(np.isfinite(res.J), axis=1) & np.all(np.isfinite(res.L), axis=1)
-        if getattr(res, "diverged", None) is not None:  # NaN/inf parameters, even where J stayed finite
-            finite &= ~np.asarray(res.diverged, bool)
+        write_metrics(tmp, res, precision.real)
+        finite = finite_experiments(res)
         if getattr(res, "records", None):
             write_npz(os.path.join(tmp, "records.npz"), res.records)
         summary = {
@@ -176,16 +146,8 @@ def stage_results(res, exp, args, target: str, extra: Optional[dict] = None) -> 
             "epochs": args.epochs, "seed": args.seed,
             "learn_episodes": args.learn_episodes or exp.learn_episodes,
             "eval_episodes": args.eval_episodes or exp.eval_episodes,
-            "precision": precision.name, **versions(),
-            "wall_s": round(res.wall_s, 3), "compile_s": round(res.compile_s, 3),
-            "lane_steps": int(res.lane_steps),
             # a grid value shares its program: the rate is the program's (all values' steps)
-            "lane_steps_per_s": round((extra or {}).get("grid_lane_steps", res.lane_steps)
-                                      / max(res.wall_s - res.compile_s, 1e-9), 1),
-            "xla_hoisted_loops": _xla_flags.HOISTED_LOOPS, "compile_cache": cache_dir(),
-            "J_mean": [float(x) for x in res.J[finite].mean(axis=0)] if finite.any() else [],
-            "L_mean": [float(x) for x in res.L[finite].mean(axis=0)] if finite.any() else [],
-            "diverged": [int(i) + args.first_experiment for i in np.flatnonzero(~finite)],
+            **run_summary(res, precision, args.first_experiment, finite, (extra or {}).get("grid_lane_steps")),
             **(extra or {}),
         }
         with open(os.path.join(tmp, "summary.json"), "w") as f:
@@ -195,28 +157,7 @@ def stage_results(res, exp, args, target: str, extra: Optional[dict] = None) -> 
         draw = getattr(exp.diagram, "draw", None)
         if draw is not None:
             draw(os.path.join(tmp, "diagram.png"))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return tmp
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def commit_results(tmp: str, target: str) -> None:
-    """Move the staged directory ``tmp`` to ``target`` (replacing an older one)."""
-    parent = os.path.dirname(os.path.abspath(target))
-    if os.path.exists(target):
-        old = tempfile.mkdtemp(prefix=".old-", dir=parent)
-        os.replace(target, os.path.join(old, "x"))
-        os.replace(tmp, target)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, target)
 
 
 def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -> int:
@@ -247,7 +188,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
         check_hyper_values(runner.compiled, values)
     except ConfigError as err:
         usage_error(prog, f"--{'grid' if args.grid and args.grid[0] in str(err) else 'set'} {err}")
-    created = _writable_parent(args.out, prog)
+    created = writable_parent(args.out, prog)
     base = f"{args.algorithm}-{args.domain}"
     try:
         res = run_protocol(exp, lanes, args.epochs, args.seed, first,

@@ -13,16 +13,16 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from typing import Optional, Sequence
 
 import numpy as np
 
-from hrljax.checkpoint import write_json, write_npz
-from hrljax.compile_cache import cache_dir, enable_compile_cache
+from hrljax.checkpoint import write_json
+from hrljax.compile_cache import enable_compile_cache
 from hrljax.experiments.arguments import OneLineParser, add_run_arguments, check_run_arguments, usage_error
-from hrljax.experiments.cli import (_umask, _writable_parent, add_compile_cache_argument, add_precision_argument,
-                                    check_precision_argument, commit_results, enable_precision, versions)
+from hrljax.experiments.cli import (add_compile_cache_argument, add_precision_argument, check_precision_argument,
+                                    enable_precision)
+from hrljax.experiments.result_dirs import commit_results, finite_experiments, run_summary, staging, writable_parent, write_metrics
 from hrljax.experiments.pendulum import AGENTS, pendulum_experiment
 from hrljax.precision import get_precision
 
@@ -73,37 +73,22 @@ def stage(res, exp, args, target: str) -> str:
     ``target``; returns its path."""
     from hrljax.plotting import plot_curves
 
-    parent = os.path.dirname(os.path.abspath(target))
-    tmp = tempfile.mkdtemp(prefix=".tmp-", dir=parent)
-    os.chmod(tmp, 0o777 & ~_umask())
-    try:
+    with staging(target) as tmp:
         precision = get_precision(res.precision or exp.precision)
-        real = np.dtype(precision.real)
-        write_npz(os.path.join(tmp, "metrics.npz"), {"J": res.J.astype(real), "L": res.L.astype(real)})
-        finite = np.all(np.isfinite(res.J), axis=1) & np.all(np.isfinite(res.L), axis=1)
-        if res.diverged is not None:
-            finite &= ~np.asarray(res.diverged, bool)
+        write_metrics(tmp, res, precision.real)
+        finite = finite_experiments(res)
         summary = {
             "agent": args.agent, "env": exp.env.name, "gamma": exp.env.gamma, "horizon": exp.env.horizon,
             "experiments": args.experiments, "first_experiment": args.first_experiment, "epochs": args.epochs,
             "seed": args.seed, "learn_episodes": args.learn_episodes or exp.learn_episodes,
             "eval_episodes": args.eval_episodes or exp.eval_episodes,
             "deterministic_evaluation": bool(args.deterministic_evaluation),
-            "precision": precision.name, **versions(),
-            "wall_s": round(res.wall_s, 3), "compile_s": round(res.compile_s, 3), "lane_steps": int(res.lane_steps),
-            "lane_steps_per_s": round(res.lane_steps / max(res.wall_s - res.compile_s, 1e-9), 1),
-            "compile_cache": cache_dir(),
-            "J_mean": [float(x) for x in res.J[finite].mean(axis=0)] if finite.any() else [],
-            "L_mean": [float(x) for x in res.L[finite].mean(axis=0)] if finite.any() else [],
-            "diverged": [int(i) + args.first_experiment for i in np.flatnonzero(~finite)],
+            **run_summary(res, precision, args.first_experiment, finite),
             "learned_mean": learned_means(res, exp),
         }
         write_json(os.path.join(tmp, "summary.json"), summary)
         plot_curves({args.agent: res.J[finite]}, f"J (discounted return, γ = {exp.env.gamma:g})",
                     os.path.join(tmp, "J.png"), title=f"pendulum, {args.agent}: mean J, 95 % Student-t band")
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return tmp
 
 
@@ -139,7 +124,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "pendulum.py") -> int
 
     runner = make_runner(exp, args.experiments, args.seed, args.first_experiment,
                          deterministic_evaluation=args.deterministic_evaluation)
-    created = _writable_parent(args.out, prog)
+    created = writable_parent(args.out, prog)
     target = os.path.join(args.out, f"pendulum-{args.agent}")
     try:
         res = run_protocol(exp, args.experiments, args.epochs, args.seed, args.first_experiment,
