@@ -26,6 +26,7 @@ import functools
 import os
 import re
 import sys
+from typing import Optional
 
 OPTION = "xla_cpu_small_while_loop_byte_threshold"
 THRESHOLD = 10**15  # every loop hrljax builds: the flat agents' datasets are ~1 GB per 100 lanes
@@ -80,10 +81,18 @@ def _known(option: str, value) -> bool:
         return False
 
 
-def compile_options() -> dict:
-    """The XLA options hrljax compiles its runs with: no YNNPACK fusions when loops are hoisted
-    (else a flat agent's fit, reducing over 300 parameters, keeps its run on the thunk
-    runtime); nothing when hoisting is off or this XLA does not know the option."""
+def compile_options(platform: Optional[str] = None) -> dict:
+    """The XLA options hrljax compiles its runs with on ``platform`` (default: JAX's default
+    backend): on CPU, no YNNPACK fusions
+    when loops are hoisted (else a flat agent's fit, reducing over 300 parameters, keeps its run
+    on the thunk runtime); nothing on other platforms, when hoisting is off or when this XLA does
+    not know the option."""
     if not HOISTED_LOOPS:
+        return {}
+    if platform is None:
+        import jax
+
+        platform = jax.default_backend()
+    if platform != "cpu":
         return {}
     return {k: v for k, v in NO_YNN_FUSIONS.items() if _known(k, v)}

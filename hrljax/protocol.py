@@ -49,6 +49,7 @@ from hrljax.blocks.placeholders import STATE
 from hrljax.checkpoint import CheckpointError, _diff, load_checkpoint, read_manifest, remove_checkpoint, save_checkpoint
 from hrljax.compile import CompiledDiagram
 from hrljax.engine.advance import Recording
+from hrljax.engine.devices import DeviceSpec
 from hrljax.engine.lanes import experiment_ids_of
 from hrljax.engine.plan import Plan, sync_points
 from hrljax.engine.runner import Runner, ScheduleRunner
@@ -96,7 +97,7 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
                  checkpoint: Optional[str] = None, resume: bool = False, campaign: Optional[str] = None,
                  settings: Optional[dict] = None, description: Optional[str] = None,
                  on_epoch: Optional[Callable[[int], None]] = None, transform_state: Optional[Callable] = None,
-                 sync_every: int = 5) -> Results:
+                 sync_every: int = 5, devices: DeviceSpec = None) -> Results:
     """Run the protocol on ``n_experiments`` experiments of ``compiled``; returns its evaluation curves.
 
     Experiment lane ``j`` draws from ``fold_in(PRNGKey(seed), experiment_ids[j])`` (default
@@ -122,9 +123,13 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
       on_epoch: ``on_epoch(point)`` at each sync point ``point`` (after its checkpoint);
         raising :class:`Stopped` there stops the run (the checkpoint stays).
       transform_state: applied once to the freshly initialised state (fault injection in tests).
+      devices: the devices the experiments are spread over, for the runner built here (ignored
+        with ``runner``, which has its own): ``None`` or ``1`` one device, an int ``D`` the first
+        ``D`` local devices, or a list (:mod:`hrljax.engine.devices`). The numbers are the same on
+        any number of devices, bit for bit.
     """
     t_start = time.perf_counter()
-    runner = _runner_for(compiled, runner, n_experiments, seed, first_experiment, experiment_ids, record)
+    runner = _runner_for(compiled, runner, n_experiments, seed, first_experiment, experiment_ids, record, devices)
     record = runner.record if (runner.record.trajectory_experiments or runner.record.fit_params) else None
     points = tuple(p for p in trajectory_points if 0 <= p <= epochs)
     plan = Plan(epochs, learn_episodes, eval_episodes, points)
@@ -147,7 +152,7 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
             done_point = point
             if checkpoint is not None:
                 tally["wall_s"] = np.asarray(wall_before + time.perf_counter() - t_start, float)
-                _save(checkpoint, campaign, settings, point, state, tally)
+                _save(checkpoint, campaign, settings, point, sched.stripped(state), tally)
             _show(bar, tally, point)
             if on_epoch is not None:
                 on_epoch(point)
@@ -155,19 +160,20 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
         if bar is not None:
             bar.close()
         sched.on_progress = None
-    jax.block_until_ready(state)
+    state = jax.block_until_ready(sched.joined(state))
     wall = wall_before + time.perf_counter() - t_start
     return Results(tally["J"], tally["L"], wall, sched.compile_s - compile_before, int(tally["lane_steps"].sum()),
                    state, tally["diverged"], _records(record, plan, tally, runner.compiled.precision), resumed_from,
                    runner.compiled.precision, tally["lane_steps"].copy())
 
 
-def _runner_for(compiled, runner, n_experiments, seed, first_experiment, experiment_ids, record) -> Runner:
+def _runner_for(compiled, runner, n_experiments, seed, first_experiment, experiment_ids, record,
+                devices) -> Runner:
     """``runner``, checked against the run's settings (every runner passed in), or a new one."""
     ids = experiment_ids_of(n_experiments, first_experiment, experiment_ids)
     if runner is None:
         return Runner(compiled, n_experiments, seed, first_experiment, Recording() if record is None else record,
-                      experiment_ids)
+                      experiment_ids, devices=devices)
     if runner.compiled is not compiled:
         raise ValueError("the runner was built for another compiled diagram than the one given to run_protocol")
     built = (runner.n_experiments, runner.seed, runner.lane_experiments())
@@ -235,15 +241,16 @@ def _run_chunk(sched: ScheduleRunner, state, tally: dict, done_point: int, point
     if not sched.compile_s:
         sched.compile(carry)
     carry = sched.run_to(carry, point)
-    state = carry.lanes.state
+    lanes, state = sched.lanes_of(carry), sched.state_of(carry)
     chunk = slice(done_point + 1, point + 1)
     J, L = tally["J"], tally["L"]
     Jc, Lc = sched.curves(carry)
     J[:, chunk], L[:, chunk] = Jc[:, chunk], Lc[:, chunk]
-    tally["lane_steps"] = tally["lane_steps"] + np.asarray(carry.lanes.steps).astype(int)
-    tally["diverged"] |= np.asarray(carry.lanes.learn_bad) | diverged_lanes(state, sched.compiled.diagram, J[:, chunk], L[:, chunk])
+    tally["lane_steps"] = tally["lane_steps"] + np.asarray(lanes.steps).astype(int)
+    tally["diverged"] |= np.asarray(lanes.learn_bad) | diverged_lanes(sched.stripped(state), sched.compiled.diagram,
+                                                                     J[:, chunk], L[:, chunk])
     epochs = Plan.learning_epochs(done_point, point)
-    for name, hist in carry.lanes.fit_hist.items():
+    for name, hist in lanes.fit_hist.items():
         if name not in tally["fits"]:
             tally["fits"][name] = np.full((sched.n_experiments,) + tuple(hist.shape[1:]), np.nan, J.dtype)
         tally["fits"][name][:, epochs] = np.asarray(hist)[:, epochs]
@@ -345,10 +352,11 @@ def latest_checkpoint(directory: str) -> Optional[str]:
 
 
 def _save(directory: str, campaign: str, settings: dict, point: int, state, tally: dict) -> None:
-    """Write the checkpoint of sync point ``point`` and remove the older ones."""
+    """Write the checkpoint of sync point ``point`` (``state`` without its dataset buffers) and
+    remove the older ones."""
     os.makedirs(directory, exist_ok=True)
     prefix = _checkpoint_prefix(directory, point)
-    save_checkpoint(prefix, {"state": strip_data(state), "progress": tally}, campaign, settings, point,
+    save_checkpoint(prefix, {"state": state, "progress": tally}, campaign, settings, point,
                     extra={"fits": {k: list(v.shape) for k, v in tally["fits"].items()}})
     for old in glob.glob(os.path.join(directory, "epoch-*.json")):
         if old[:-5] != prefix:

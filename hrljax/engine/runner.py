@@ -33,8 +33,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from hrljax._xla_flags import compile_options
+from hrljax.blocks.base import strip_data
 from hrljax.compile import CompiledDiagram, LaneState
 from hrljax.engine.advance import NEVER, Carry, Recording, make_advance, make_run, start_carry
+from hrljax.engine.devices import (DeviceSpec, Progress, in_parallel, join_lanes, lane_blocks, put, recorded_in,
+                                   resolve_devices)
 from hrljax.engine.lanes import MIN_LANES, experiment_ids_of, experiment_keys, pad_lanes, real_lanes
 from hrljax.engine.plan import Plan
 from hrljax.precision import within
@@ -65,22 +68,39 @@ class Runner:
     jitted once and reused. ``record`` asks for trajectories (evaluation and learning runs) and
     per-fit parameters (learning runs).
 
+    ``devices`` spreads the experiments over devices (:mod:`hrljax.engine.devices`): ``None``
+    the default device, an int ``D`` the first ``D`` local devices, or a list of devices (one:
+    the runner's programs run there). Each device runs its own contiguous block of lanes with
+    the same program; the numbers are the same on any number of devices, bit for bit. States go
+    in and come out with ``n_experiments`` lanes on the default device.
+
     ``schedule(plan)`` is the :class:`ScheduleRunner` of a protocol plan for the same
     experiments; ``schedules`` keeps them, by plan, with their compiled programs.
     """
 
     def __init__(self, compiled: CompiledDiagram, n_experiments: int, seed: int = 0, first_experiment: int = 0,
-                 record: Recording = Recording(), experiment_ids: Optional[Sequence[int]] = None):
+                 record: Recording = Recording(), experiment_ids: Optional[Sequence[int]] = None,
+                 devices: DeviceSpec = None):
         if n_experiments < 1:
             raise ValueError(f"n_experiments must be >= 1, got {n_experiments}")
         experiment_ids_of(n_experiments, first_experiment, experiment_ids)  # checks them
         _check_record(compiled, record, n_experiments)
+        self.devices = resolve_devices(devices)
+        self.blocks = lane_blocks(n_experiments, len(self.devices or (None,)))
+        self.device = self.devices[0] if self.devices is not None and len(self.devices) == 1 else None
         self.compiled = compiled
         self.n_experiments = n_experiments
         self.seed = seed
         self.first_experiment = first_experiment
         self.experiment_ids = None if experiment_ids is None else tuple(int(i) for i in experiment_ids)
         self.record = record
+        self.groups: list = []
+        """On several devices: one single-device :class:`Runner` per block of lanes."""
+        if len(self.blocks) > 1:
+            ids = self.lane_experiments()
+            self.groups = [Runner(compiled, b.stop - b.start, seed, 0,
+                                  record._replace(trajectory_experiments=recorded_in(b, record.trajectory_experiments)),
+                                  ids[b], devices=(d,)) for b, d in zip(self.blocks, self.devices)]
         self._init = jax.jit(lambda keys: real_lanes(jax.vmap(compiled.init)(pad_lanes(keys)), keys.shape[0]))
         options = compile_options()
         self._learn = jax.jit(make_run(compiled, learn=True, record=record), compiler_options=options)
@@ -95,32 +115,70 @@ class Runner:
 
     def init(self) -> LaneState:
         """Every experiment's initial state (lanes in order)."""
-        return self._init(experiment_keys(self.seed, 0, self.n_experiments, self.lane_experiments()))
+        if self.groups:
+            return join_lanes([g.init() for g in self.groups])
+        keys = experiment_keys(self.seed, 0, self.n_experiments, self.lane_experiments())
+        return self._init(put(keys, self.device))
 
     def compile(self, state: LaneState) -> float:
-        """Compile ``learn`` and ``evaluate`` ahead of time; returns (and adds up) the seconds spent."""
+        """Compile ``learn`` and ``evaluate`` ahead of time; returns (and adds up) the seconds spent
+        (on several devices, side by side)."""
         t0 = time.perf_counter()
-        n = self._count(1)
-        self._learn = self._learn.lower(state, n).compile()
-        self._evaluate = self._evaluate.lower(state, n).compile()
+        if self.groups:
+            in_parallel([lambda g=g, p=p: g.compile(p) for g, p in zip(self.groups, self._split(state))])
+        else:
+            state, n = put(state, self.device), self._count(1)
+            self._learn = self._learn.lower(state, n).compile()
+            self._evaluate = self._evaluate.lower(state, n).compile()
         dt = time.perf_counter() - t0
         self.compile_s += dt
         return dt
 
     def learn(self, state: LaneState, n_episodes: int):
         """``(state, RunMetrics)`` after ``n_episodes`` learning episodes per experiment."""
-        return self._learn(state, self._count(n_episodes))
+        if self.groups:
+            return self._join_runs([g.learn(p, n_episodes) for g, p in zip(self.groups, self._split(state))])
+        return self._learn(put(state, self.device), self._count(n_episodes))
 
     def evaluate(self, state: LaneState, n_episodes: int):
         """``(state, RunMetrics)`` after ``n_episodes`` evaluation episodes per experiment."""
-        return self._evaluate(state, self._count(n_episodes))
+        if self.groups:
+            return self._join_runs([g.evaluate(p, n_episodes) for g, p in zip(self.groups, self._split(state))])
+        return self._evaluate(put(state, self.device), self._count(n_episodes))
+
+    def _split(self, state: LaneState) -> list:
+        """``state``'s lane blocks, each on its group's device."""
+        return [jax.device_put(jax.tree_util.tree_map(lambda x, b=b: x[b], state), g.device)
+                for b, g in zip(self.blocks, self.groups)]
+
+    def _join_runs(self, runs) -> tuple:
+        """The groups' ``(state, RunMetrics)`` (dispatched side by side) as one run's."""
+        state = join_lanes([s for s, _ in runs])
+        metrics = join_lanes([m._replace(trajectories=None) for _, m in runs])
+        return state, metrics._replace(trajectories=self._join_recorded([m.trajectories for _, m in runs], 0))
+
+    def _join_recorded(self, parts: Sequence, axis: int):
+        """The groups' arrays over their recorded experiments (``axis``) in the order of
+        ``record.trajectory_experiments``."""
+        where = []  # (group, position within the group's recording) of each recorded experiment
+        for i in self.record.trajectory_experiments:
+            k = next(k for k, b in enumerate(self.blocks) if b.start <= i < b.stop)
+            where.append((k, self.groups[k].record.trajectory_experiments.index(i - self.blocks[k].start)))
+        host = [np.asarray(p) for p in parts]
+        if not where:
+            return jnp.asarray(host[0])
+        return jnp.asarray(np.stack([np.take(host[k], j, axis=axis) for k, j in where], axis=axis))
 
     def schedule(self, plan: Plan, shrink_sizes: Sequence[int] = SHRINK_SIZES) -> "ScheduleRunner":
         """The :class:`ScheduleRunner` of ``plan`` for these experiments (built once, kept in
         :attr:`schedules`)."""
         key = (plan, tuple(shrink_sizes))
         if key not in self.schedules:
-            self.schedules[key] = ScheduleRunner(self.compiled, plan, self.n_experiments, self.record, shrink_sizes)
+            if self.groups:
+                self.schedules[key] = DeviceSchedules(self, [g.schedule(plan, shrink_sizes) for g in self.groups])
+            else:
+                self.schedules[key] = ScheduleRunner(self.compiled, plan, self.n_experiments, self.record,
+                                                     shrink_sizes, device=self.device)
         return self.schedules[key]
 
     def _count(self, n: int) -> jax.Array:
@@ -129,9 +187,11 @@ class Runner:
         return jnp.asarray(n, self.compiled.precision.index)
 
 
-def _spec(x, shape=None) -> jax.ShapeDtypeStruct:
-    """The abstract value of array ``x`` (with another ``shape``), as its program expects it."""
-    return jax.ShapeDtypeStruct(x.shape if shape is None else shape, x.dtype, weak_type=getattr(x, "weak_type", False))
+def _spec(x, shape=None, device=None) -> jax.ShapeDtypeStruct:
+    """The abstract value of array ``x`` (with another ``shape``, on ``device``), as its program expects it."""
+    sharding = None if device is None else jax.sharding.SingleDeviceSharding(device)
+    return jax.ShapeDtypeStruct(x.shape if shape is None else shape, x.dtype, weak_type=getattr(x, "weak_type", False),
+                                sharding=sharding)
 
 
 class ScheduleRunner:
@@ -144,16 +204,18 @@ class ScheduleRunner:
     starts compiling the smaller batches' in a background thread, while the run goes on (a run
     of hoisted loops keeps one core busy, the compiler takes the other); ``compile_s`` adds up
     the seconds the run waited for a compiler. ``on_progress(min_segment)`` (if set) is called
-    after every program call with the slowest lane's segment.
+    after every program call with the slowest lane's segment. With ``device``, every program runs
+    there (the carry is committed to it).
     """
 
     def __init__(self, compiled: CompiledDiagram, plan: Plan, n_experiments: int,
                  record: Recording = Recording(), shrink_sizes: Sequence[int] = SHRINK_SIZES,
-                 grace_cycles: int = GRACE_CYCLES):
+                 grace_cycles: int = GRACE_CYCLES, device=None):
         plan.check()
         if grace_cycles < 0:
             raise ValueError(f"grace_cycles must be >= 0, got {grace_cycles}")
         self.compiled, self.plan, self.n_experiments, self.record = compiled, plan, n_experiments, record
+        self.device = device
         # a smaller batch has at least MIN_LANES lanes (a program for one would compile two anyway)
         sizes = {max(int(s), MIN_LANES) for s in shrink_sizes if int(s) > 0}
         self.sizes = tuple(sorted((s for s in sizes if s < n_experiments), reverse=True))
@@ -171,7 +233,7 @@ class ScheduleRunner:
     # -- carry -------------------------------------------------------------------------------
     def start(self, state: LaneState, segment: int = 0) -> Carry:
         """The carry for lane states ``state`` about to start ``segment`` (a sync point)."""
-        return start_carry(self.compiled, self.plan, self.record, state, segment)
+        return start_carry(self.compiled, self.plan, self.record, put(state, self.device), segment)
 
     # -- running -------------------------------------------------------------------------------
     def _count(self, v) -> jax.Array:
@@ -199,8 +261,8 @@ class ScheduleRunner:
         if todo:
             pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrljax-compile")
             for n in todo:
-                small = Carry(jax.tree_util.tree_map(lambda x: _spec(x, (n,) + x.shape[1:]), carry.lanes),
-                              jax.tree_util.tree_map(_spec, carry.traj))
+                small = Carry(jax.tree_util.tree_map(lambda x: _spec(x, (n,) + x.shape[1:], self.device), carry.lanes),
+                              jax.tree_util.tree_map(lambda x: _spec(x, device=self.device), carry.traj))
                 self._pending[n] = pool.submit(self._lower_compile, small)
             pool.shutdown(wait=False)
         return self.compile_s - before
@@ -242,12 +304,12 @@ class ScheduleRunner:
         size = int(carry.lanes.segment.shape[0])
         index = self.compiled.precision.index
         idx = np.concatenate([active, np.full(smaller - len(active), active[0])]).astype(index)
-        part = self._gather(carry.lanes, jnp.asarray(idx))
+        part = self._gather(carry.lanes, put(jnp.asarray(idx), self.device))
         pad = jnp.arange(smaller) >= len(active)
-        part = part._replace(segment=jnp.where(pad, stop, part.segment))  # padding lanes never run
+        part = part._replace(segment=jnp.where(put(pad, self.device), stop, part.segment))  # padding lanes never run
         small = self._run(Carry(part, carry.traj), stop, level + 1)
         back = np.where(np.arange(smaller) < len(active), idx, size).astype(index)  # padding -> dropped
-        lanes = self._scatter(carry.lanes, small.lanes, jnp.asarray(back))
+        lanes = self._scatter(carry.lanes, small.lanes, put(jnp.asarray(back), self.device))
         return Carry(lanes, small.traj)
 
     # -- results -------------------------------------------------------------------------------
@@ -260,3 +322,76 @@ class ScheduleRunner:
     def trajectories_of(self, carry: Carry) -> np.ndarray:
         """``[trajectory points, experiments recorded, episodes, samples, obs]`` (NaN-padded)."""
         return np.asarray(carry.traj)
+
+    def lanes_of(self, carry: Carry):
+        """The carry's per-lane values (:class:`~hrljax.engine.advance.Lanes`) without the lane states."""
+        return carry.lanes._replace(state=None)
+
+    def state_of(self, carry: Carry):
+        """The lane states of ``carry``, as :meth:`start` takes them back."""
+        return carry.lanes.state
+
+    def stripped(self, state) -> LaneState:
+        """``state`` (from :meth:`state_of`) without its dataset buffers, as one tree."""
+        return strip_data(state)
+
+    def joined(self, state) -> LaneState:
+        """``state`` (from :meth:`state_of`) as one tree of lanes."""
+        return state
+
+
+class DeviceSchedules:
+    """The :class:`ScheduleRunner` interface over several devices' schedules, one per block of
+    lanes (:attr:`Runner.groups`); every call runs the devices side by side, each at its own pace
+    between two sync points. The carry and the state are lists, one entry per device."""
+
+    def __init__(self, runner: Runner, schedules: Sequence[ScheduleRunner]):
+        self.runner, self.schedules = runner, list(schedules)
+        self.compiled, self.plan, self.n_experiments, self.record = (runner.compiled, schedules[0].plan,
+                                                                     runner.n_experiments, runner.record)
+        self.on_progress: Optional[Callable[[int], None]] = None
+
+    @property
+    def compile_s(self) -> float:
+        """The seconds the slowest device waited for its compilers (they compile side by side)."""
+        return max(s.compile_s for s in self.schedules)
+
+    def start(self, state, segment: int = 0) -> list:
+        """The devices' carries for ``state`` (one tree of every lane, or :meth:`state_of`'s list)."""
+        parts = state if isinstance(state, list) else self.runner._split(state)
+        return [s.start(p, segment) for s, p in zip(self.schedules, parts)]
+
+    def compile(self, carry: list) -> float:
+        before = self.compile_s
+        in_parallel([lambda s=s, c=c: s.compile(c) for s, c in zip(self.schedules, carry)])
+        return self.compile_s - before
+
+    def run_to(self, carry: list, point: int) -> list:
+        if self.on_progress is not None:
+            progress = Progress(len(self.schedules), self.on_progress)
+            for k, s in enumerate(self.schedules):
+                s.on_progress = progress.callback(k)
+        try:
+            return in_parallel([lambda s=s, c=c: s.run_to(c, point) for s, c in zip(self.schedules, carry)])
+        finally:
+            for s in self.schedules:
+                s.on_progress = None
+
+    def lanes_of(self, carry: list):
+        return join_lanes([s.lanes_of(c) for s, c in zip(self.schedules, carry)])
+
+    def state_of(self, carry: list) -> list:
+        return [s.state_of(c) for s, c in zip(self.schedules, carry)]
+
+    def stripped(self, state) -> LaneState:
+        return join_lanes([strip_data(p) for p in state]) if isinstance(state, list) else strip_data(state)
+
+    def joined(self, state) -> LaneState:
+        return join_lanes(state) if isinstance(state, list) else state
+
+    def curves(self, carry: list):
+        parts = [s.curves(c) for s, c in zip(self.schedules, carry)]
+        return tuple(np.concatenate([p[i] for p in parts]) for i in (0, 1))
+
+    def trajectories_of(self, carry: list) -> np.ndarray:
+        return np.asarray(self.runner._join_recorded([s.trajectories_of(c) for s, c in zip(self.schedules, carry)], 1))

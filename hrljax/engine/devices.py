@@ -1,0 +1,124 @@
+"""The experiments spread over devices: one contiguous block of lanes per device.
+
+A run on ``D`` devices cuts its ``n`` lanes into ``D`` contiguous blocks (sizes as even as
+possible, the first ones one lane larger) and gives each device the *same* single-device program
+for its block, compiled for that device: the devices run side by side with no collective and no
+waiting for each other between two sync points, each with its own per-lane schedule and its own
+shrinking tail. Because an experiment's numbers do not depend on the lanes beside it
+(:mod:`hrljax.engine.lanes`), a run on ``D`` devices gives the same numbers as on one, bit for bit.
+
+(One ``shard_map`` program over all devices would compile once instead of ``D`` times, but XLA
+optimises a partitioned program differently: e.g. a mean ``x / n`` stays a division there while
+the single-device program multiplies by ``1 / n``, and fits round differently in the last bit.)
+
+On CPU, several devices are *host devices* (``jax_num_cpu_devices``, set before JAX starts): one
+per core. :func:`use_host_devices` asks for them.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, List, Optional, Sequence, Union
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+DeviceSpec = Union[None, int, Sequence]
+"""``None``: JAX's default device, uncommitted; an int ``D``: the first ``D`` local devices; or a
+sequence of devices."""
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def use_host_devices(n: int) -> None:
+    """Ask JAX for ``n`` CPU devices; call before JAX's first computation."""
+    if n < 1:
+        raise ValueError(f"devices must be >= 1, got {n}")
+    jax.config.update("jax_num_cpu_devices", int(n))
+
+
+def resolve_devices(spec: DeviceSpec) -> Optional[tuple]:
+    """``spec`` as a tuple of devices, or ``None`` for the default device (nothing committed)."""
+    if spec is None:
+        return None
+    if isinstance(spec, (int, np.integer)):
+        local = jax.local_devices()
+        if not 1 <= int(spec) <= len(local):
+            hint = (" (CPU host devices are made before JAX starts: hrljax.engine.devices.use_host_devices, or "
+                    "the command lines' --devices)" if local[0].platform == "cpu" else "")
+            raise ValueError(f"devices: asked for {int(spec)}, this process has {len(local)} "
+                             f"{local[0].platform} device(s){hint}")
+        return tuple(local[:int(spec)])
+    devices = tuple(spec)
+    if not devices:
+        raise ValueError("devices: an empty list of devices")
+    if len({(d.platform, d.id) for d in devices}) != len(devices):
+        raise ValueError(f"devices: a device appears twice in {list(devices)}")
+    return devices
+
+
+def lane_blocks(n: int, count: int) -> List[slice]:
+    """``count`` contiguous blocks of ``range(n)``, sizes as even as possible (the first ones larger)."""
+    if count > n:
+        raise ValueError(f"devices: {count} devices for {n} experiment(s); use at most one device per experiment")
+    size, extra = divmod(n, count)
+    bounds = np.cumsum([0] + [size + (k < extra) for k in range(count)])
+    return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def put(tree, device):
+    """``tree`` committed to ``device`` (unchanged for ``None``)."""
+    return tree if device is None else jax.device_put(tree, device)
+
+
+def split_lanes(tree, blocks: Sequence[slice], devices: Sequence):
+    """The lane blocks of ``tree``, block ``k`` committed to ``devices[k]``."""
+    return [jax.device_put(jax.tree_util.tree_map(lambda x, b=b: x[b], tree), d) for b, d in zip(blocks, devices)]
+
+
+def join_lanes(parts):
+    """The lane blocks ``parts`` (on any devices) as one tree of lanes on the default device."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.concatenate([_host(x) for x in xs])), *parts)
+
+
+def _host(x) -> np.ndarray:
+    return np.asarray(x)
+
+
+def recorded_in(block: slice, experiments: Sequence[int]) -> tuple:
+    """The local indices (within ``block``) of the recorded lanes ``experiments`` that fall in it."""
+    return tuple(i - block.start for i in experiments if block.start <= i < block.stop)
+
+
+def in_parallel(fns: Sequence[Callable]) -> list:
+    """Call every function of ``fns`` in its own thread; their results in order (the first
+    exception is raised). JAX releases the interpreter while a device computes or compiles."""
+    if len(fns) == 1:
+        return [fns[0]()]
+    with ThreadPoolExecutor(max_workers=len(fns), thread_name_prefix="hrljax-device") as pool:
+        futures = [pool.submit(f) for f in fns]
+        return [f.result() for f in futures]
+
+
+class Progress:
+    """The slowest lane's segment over several devices' schedules, reported when it moves."""
+
+    def __init__(self, count: int, report: Callable[[int], None]):
+        self._latest = [0] * count
+        self._lock = threading.Lock()
+        self._report = report
+
+    def callback(self, k: int) -> Callable[[int], None]:
+        def on_progress(min_segment: int) -> None:
+            with self._lock:
+                self._latest[k] = min_segment
+                self._report(min(self._latest))
+        return on_progress
