@@ -9,7 +9,16 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
   ``mixed`` precision policies (every other case is ``float32``);
 * ``fused-eval``  — ``scripts/bench_fused.py``: the same evaluation written by hand as one JAX
   function with no framework (the speed limit for this CPU);
-* ``reps-eval`` / ``reps-learn`` — flat REPS (the learner with the most expensive fit).
+* ``reps-eval`` / ``reps-learn`` — flat REPS (the learner with the most expensive fit);
+* ``graph-learn-2dev`` — the ``graph-learn`` case with its 100 experiments spread over 2 devices
+  (:mod:`hrljax.engine.devices`; every other case runs on one);
+* ``pgpe-learn`` — flat PGPE learning in float64: the like-for-like figure against mushroom-rl,
+  the numpy library the thesis's code ran on.
+
+``--scaling 1,100,1000,10000`` adds a scaling table: ``graph-learn`` on the per-lane schedule
+(one protocol epoch: evaluation, learning run, evaluation) at each number of experiments, each
+point in a fresh subprocess so that its peak memory (``peak_rss_mb``) is its own, on
+``min(--devices, experiments)`` devices.
 
 Every case is compiled first (compile time measured separately). Then the cases are run in
 *rounds*: each round runs every case once, from freshly initialised experiments with the
@@ -46,14 +55,19 @@ import hrljax  # noqa: E402
 from hrljax import Runner, compile_diagram  # noqa: E402
 from hrljax.experiments import experiment  # noqa: E402
 
-CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "graph-learn-mixed", "fused-eval", "reps-eval", "reps-learn")
-PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed"}  # every other case: float32
+CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "graph-learn-mixed", "graph-learn-2dev", "fused-eval",
+         "reps-eval", "reps-learn", "pgpe-learn")
+PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed", "pgpe-learn": "float64"}  # others: float32
+ALGORITHM = {"reps-eval": "reps", "reps-learn": "reps", "pgpe-learn": "pgpe"}  # others: h-pgpe
+DEVICES = {"graph-learn-2dev": 2}  # others: one device
+SCALING_EPISODES = (20, 5)  # learning, evaluation episodes of the scaling table's epoch
 
 
-def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int, precision: str = "float32"):
+def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int, precision: str = "float32",
+               devices=None):
     """``(compile_s, run(seed) -> (seconds, lane steps [experiments]))`` for a compiled-diagram case."""
     exp = experiment(algorithm, "small")
-    runner = Runner(compile_diagram(exp.diagram, exp.env, precision=precision), n_experiments)
+    runner = Runner(compile_diagram(exp.diagram, exp.env, precision=precision), n_experiments, devices=devices)
     compile_s = runner.compile(runner.init())
     fn = runner.learn if learn else runner.evaluate
 
@@ -86,6 +100,51 @@ def fused_case(n_experiments: int, n_episodes: int):
     return compile_s, run
 
 
+def scaling_point(n_experiments: int, devices: int) -> dict:
+    """One point of the scaling table, in this process: H-PGPE (float32) on the per-lane schedule,
+    one protocol epoch, ``n_experiments`` experiments on ``devices`` devices."""
+    import resource
+
+    from hrljax.protocol import run_protocol
+
+    exp = experiment("h-pgpe", "small")
+    compiled = compile_diagram(exp.diagram, exp.env, precision="float32")
+    runner = Runner(compiled, n_experiments, devices=devices)
+    learn, evaluate = SCALING_EPISODES
+    t0 = time.perf_counter()
+    res = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn, eval_episodes=evaluate,
+                       runner=runner, progress=False)
+    wall = time.perf_counter() - t0
+    run_s = wall - res.compile_s
+    return {"experiments": n_experiments, "devices": devices, "lane_steps": res.lane_steps,
+            "lane_steps_per_s": res.lane_steps / run_s, "run_s": run_s, "compile_s": res.compile_s,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+
+
+def scaling_table(points, devices: int) -> list:
+    """The scaling table: :func:`scaling_point` for each number of experiments, each in a fresh
+    subprocess (its own peak memory, its own compilations)."""
+    import subprocess
+
+    table = []
+    for n in points:
+        d = min(devices, n)
+        out = subprocess.run([sys.executable, os.path.abspath(__file__), "--scaling-point", str(n), "--devices", str(d)],
+                             check=True, capture_output=True, text=True)
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        table.append(row)
+        print(f"scaling {n:>6d} experiments on {d} device(s): {row['lane_steps_per_s']:>12,.0f} lane-steps/s   "
+              f"peak RSS {row['peak_rss_mb']:7.0f} MB   compile {row['compile_s']:5.1f} s", flush=True)
+    return table
+
+
+def _positive_ints(text: str) -> list:
+    values = [int(v) for v in text.split(",") if v.strip()]
+    if not values or min(values) < 1:
+        raise ValueError(text)
+    return values
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Time the compiled diagram against a fused hand-written program.")
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON to PATH")
@@ -94,15 +153,36 @@ def main(argv=None) -> int:
     ap.add_argument("--min-time", type=float, default=2.0, help="seconds each case runs at least, default 2")
     ap.add_argument("--rounds", type=int, default=5, help="rounds (runs of every case) at least, default 5")
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of the cases")
+    ap.add_argument("--devices", type=int, default=None, metavar="N",
+                    help="CPU host devices to make before JAX starts (default: the usable cores, at least 2 when "
+                    "graph-learn-2dev is asked); the scaling table runs on min(N, experiments)")
+    ap.add_argument("--scaling", default="", metavar="LIST",
+                    help="numbers of experiments for the scaling table, e.g. 1,100,1000,10000 (default: none)")
+    ap.add_argument("--scaling-point", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    from hrljax.engine.devices import usable_cores, use_host_devices
+
+    if args.scaling_point is not None:  # one point of the table, in its own process
+        use_host_devices(args.devices or 1)
+        print(json.dumps(scaling_point(args.scaling_point, args.devices or 1)))
+        return 0
     if args.experiments < 1 or args.episodes < 1 or args.min_time <= 0 or args.rounds < 1:
-        sys.stderr.write("bench.py: error: --experiments, --episodes, --min-time and --rounds must be positive\n")
-        return 2
+        return _usage("--experiments, --episodes, --min-time and --rounds must be positive")
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in cases if c not in CASES]
     if unknown:
-        sys.stderr.write(f"bench.py: error: unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}\n")
-        return 2
+        return _usage(f"unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}")
+    try:
+        points = _positive_ints(args.scaling) if args.scaling.strip() else []
+    except ValueError:
+        return _usage(f"--scaling wants positive numbers of experiments separated by commas, got {args.scaling!r}")
+    needed = max([DEVICES.get(c, 1) for c in cases] + [1])
+    devices = args.devices if args.devices is not None else max(usable_cores(), needed)
+    if devices < needed:
+        return _usage(f"--devices {devices}: the case graph-learn-2dev needs 2 devices")
+    if devices > args.experiments and any(c in DEVICES for c in cases):
+        return _usage(f"--devices {devices} is more than --experiments {args.experiments}")
+    use_host_devices(devices)
     if any(c in PRECISION for c in cases):
         jax.config.update("jax_enable_x64", True)
     runs = {}
@@ -110,9 +190,8 @@ def main(argv=None) -> int:
         if case == "fused-eval":
             runs[case] = fused_case(args.experiments, args.episodes)
         else:
-            algorithm = "h-pgpe" if case.startswith("graph-") else "reps"
-            runs[case] = graph_case(algorithm, "-learn" in case, args.experiments, args.episodes,
-                                    PRECISION.get(case, "float32"))
+            runs[case] = graph_case(ALGORITHM.get(case, "h-pgpe"), "-learn" in case, args.experiments, args.episodes,
+                                    PRECISION.get(case, "float32"), DEVICES.get(case))
     stats = {c: {"run_s": 0.0, "lane_steps": 0, "best": 0.0, "lane_cycles": 0, "rounds": 0} for c in cases}
     seed = 0
     while seed < args.rounds or any(s["run_s"] < args.min_time for s in stats.values()):
@@ -131,26 +210,34 @@ def main(argv=None) -> int:
         results[case] = {"lane_steps_per_s": s["best"], "mean_lane_steps_per_s": s["lane_steps"] / s["run_s"],
                          "compile_s": runs[case][0], "lane_steps": s["lane_steps"], "run_s": s["run_s"],
                          "repetitions": s["rounds"], "efficiency": s["lane_steps"] / s["lane_cycles"],
-                         "precision": PRECISION.get(case, "float32")}
+                         "precision": PRECISION.get(case, "float32"), "devices": DEVICES.get(case, 1),
+                         "algorithm": ALGORITHM.get(case, "fused" if case == "fused-eval" else "h-pgpe")}
         r = results[case]
         print(f"{case:16s} {r['lane_steps_per_s']:>12,.0f} lane-steps/s (best; mean {r['mean_lane_steps_per_s']:>12,.0f})"
               f"   compile {r['compile_s']:6.2f} s   efficiency {r['efficiency']:.2f}   "
               f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s, {r['repetitions']} runs)", flush=True)
     ratios = {}
     for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("graph-learn-f64", "graph-learn"), ("graph-learn-mixed", "graph-learn"),
-                 ("reps-learn", "reps-eval")):
+                 ("reps-learn", "reps-eval"), ("graph-learn-2dev", "graph-learn")):
         if a in results and b in results:
             ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]
     for k, v in ratios.items():
         print(f"{k:30s} {v:.2f}")
     print(f"XLA loops hoisted into single functions: {hrljax._xla_flags.HOISTED_LOOPS}")
+    scaling = scaling_table(points, devices)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"cases": results, "ratios": ratios, "experiments": args.experiments,
+            json.dump({"cases": results, "ratios": ratios, "scaling": scaling, "devices": devices,
+                       "experiments": args.experiments,
                        "episodes": args.episodes, "xla_hoisted_loops": hrljax._xla_flags.HOISTED_LOOPS,
                        "x64": bool(jax.config.jax_enable_x64), "jax": jax.__version__,
                        "jaxlib": jaxlib.__version__}, f, indent=2)
     return 0
+
+
+def _usage(message: str) -> int:
+    sys.stderr.write(f"bench.py: error: {message}\n")
+    return 2
 
 
 if __name__ == "__main__":

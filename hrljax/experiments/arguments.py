@@ -45,3 +45,42 @@ def check_run_arguments(args, prog: str) -> None:
     for flag, value in (("--learn-episodes", args.learn_episodes), ("--eval-episodes", args.eval_episodes)):
         if value is not None and value < 1:
             usage_error(prog, f"{flag} must be >= 1, got {value}")
+
+
+def add_devices_argument(p: argparse.ArgumentParser) -> None:
+    """``--devices N``: the devices a run's experiments are spread over (see :func:`request_devices`)."""
+    p.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="devices to spread the experiments over, each running its own block of experiments; the "
+                   "numbers are the same on any number, bit for bit. Default: on CPU, one host device per usable "
+                   "core (at most one per experiment), made before JAX starts; on a GPU/TPU machine, every local "
+                   "accelerator")
+
+
+def request_devices(args, prog: str, experiments: int) -> None:
+    """Check ``--devices`` against ``experiments`` (exit 2) and, before JAX starts, ask for that many
+    CPU host devices (default: the usable cores, at most ``experiments``). Call before any JAX
+    computation; :func:`run_devices` then gives the count the run uses."""
+    from hrljax.engine.devices import usable_cores, use_host_devices
+
+    n = args.devices
+    if n is not None and n < 1:
+        usage_error(prog, f"--devices must be >= 1, got {n}")
+    if n is not None and n > experiments:
+        usage_error(prog, f"--devices {n} is more than the {experiments} experiment(s): at most one device per "
+                    "experiment")
+    try:
+        use_host_devices(n if n is not None else min(usable_cores(), experiments))
+    except RuntimeError:  # JAX has started (e.g. called in-process twice): the devices it has are the ones
+        pass
+
+
+def run_devices(args, prog: str, experiments: int) -> int:
+    """The number of local devices the run uses: ``--devices`` or, by default, every local device
+    (the host devices :func:`request_devices` made on CPU), at most one per experiment; exit 2 if
+    ``--devices`` asks for more than there are."""
+    import jax
+
+    local = jax.local_devices()
+    if args.devices is not None and args.devices > len(local):
+        usage_error(prog, f"--devices {args.devices}: this process has {len(local)} {local[0].platform} device(s)")
+    return args.devices if args.devices is not None else min(len(local), experiments)

@@ -37,17 +37,18 @@ class RunnerCache:
         """Forget every runner (the next request builds and compiles it again)."""
         self._runners.clear()
 
-    def get(self, c: Campaign, exp, n_experiments: int, seed: int, learn_episodes: int):
-        """The runner of campaign ``c`` (with its recording), built on the first request."""
+    def get(self, c: Campaign, exp, n_experiments: int, seed: int, learn_episodes: int, devices=None):
+        """The runner of campaign ``c`` (with its recording) on ``devices`` (as :class:`~hrljax.Runner`
+        takes them), built on the first request."""
         from hrljax.experiments.protocol import make_runner
 
         record = recording_for(c, exp, n_experiments, learn_episodes)
         rec_key = None if record is None else (tuple(record.trajectory_experiments), record.trajectory_episodes,
                                                record.trajectory_every, record.trajectory_max_steps,
                                                tuple(sorted(record.fit_params)), record.max_fits)
-        key = (c.algorithm, c.domain, c.preset, c.precision, n_experiments, seed, rec_key)
+        key = (c.algorithm, c.domain, c.preset, c.precision, n_experiments, seed, rec_key, devices)
         if key not in self._runners:
-            self._runners[key] = make_runner(exp, n_experiments, seed, 0, record)
+            self._runners[key] = make_runner(exp, n_experiments, seed, 0, record, devices=devices)
         return self._runners[key]
 
 
@@ -55,10 +56,10 @@ RUNNERS = RunnerCache()  # the process's runners: the default of run_campaign an
 
 
 def cached_runner(c: Campaign, exp, n_experiments: int, seed: int, learn_episodes: int,
-                  cache: Optional[RunnerCache] = None):
-    """A runner for campaign ``c`` (with its recording) from ``cache`` (default :data:`RUNNERS`),
-    built and compiled once per cache (see :class:`RunnerCache`)."""
-    return (RUNNERS if cache is None else cache).get(c, exp, n_experiments, seed, learn_episodes)
+                  cache: Optional[RunnerCache] = None, devices=None):
+    """A runner for campaign ``c`` (with its recording) on ``devices`` from ``cache`` (default
+    :data:`RUNNERS`), built and compiled once per cache (see :class:`RunnerCache`)."""
+    return (RUNNERS if cache is None else cache).get(c, exp, n_experiments, seed, learn_episodes, devices)
 
 
 def _settings(c: Campaign, exp, args) -> dict:
@@ -91,10 +92,12 @@ def _summary_precision(target: str) -> Optional[str]:
 
 
 def run_campaign(c: Campaign, out: str, args, log=print, on_epoch=None,
-                 runners: Optional[RunnerCache] = None) -> dict:
+                 runners: Optional[RunnerCache] = None, devices=None, progress: Optional[bool] = None) -> dict:
     """Run (or, with ``args.resume``, skip / resume) campaign ``c``; returns a status dict.
 
-    ``runners``: where its compiled runner is kept (default :data:`RUNNERS`, the process's)."""
+    ``runners``: where its compiled runner is kept (default :data:`RUNNERS`, the process's);
+    ``devices``: the devices its experiments are spread over (as :class:`~hrljax.Runner` takes
+    them); ``progress``: its progress bar (default: unless ``args.no_progress``)."""
     from hrljax.experiments.cli import save_results
     from hrljax.experiments.protocol import run_protocol
 
@@ -105,15 +108,17 @@ def run_campaign(c: Campaign, out: str, args, log=print, on_epoch=None,
         log(f"{c.name}: already complete, kept")
         return {"name": c.name, "status": "kept"}
     ckpt = os.path.join(out, ".checkpoints", c.name)
-    runner = cached_runner(c, exp, args.experiments, args.seed, settings["learn_episodes"], runners)
-    res = run_protocol(exp, args.experiments, args.epochs, args.seed, 0, progress=not args.no_progress,
+    runner = cached_runner(c, exp, args.experiments, args.seed, settings["learn_episodes"], runners, devices)
+    progress = not args.no_progress if progress is None else progress
+    res = run_protocol(exp, args.experiments, args.epochs, args.seed, 0, progress=progress,
                        learn_episodes=args.learn_episodes, eval_episodes=args.eval_episodes, runner=runner,
                        checkpoint=ckpt, resume=args.resume, campaign=c.name, on_epoch=on_epoch,
                        sync_every=getattr(args, "sync_every", 5))
     ns = argparse.Namespace(algorithm=c.algorithm, domain=c.domain, experiments=args.experiments,
                             first_experiment=0, epochs=args.epochs, seed=args.seed,
                             learn_episodes=args.learn_episodes, eval_episodes=args.eval_episodes)
-    save_results(res, exp, ns, target)
+    save_results(res, exp, ns, target, {"devices": 1 if devices is None else
+                                        (devices if isinstance(devices, int) else len(devices))})
     shutil.rmtree(ckpt, ignore_errors=True)
     ok = ~np.asarray(res.diverged, bool)
     resumed = "" if res.resumed_from is None else f", resumed after point {res.resumed_from}"

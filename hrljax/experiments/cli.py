@@ -30,7 +30,8 @@ from hrljax.compile_cache import enable_compile_cache
 from hrljax.errors import ConfigError
 from hrljax.grid import grid_lanes, parse_assignment, parse_grid, value_lanes
 from hrljax.hyper import check_hyper_values, set_hyper
-from hrljax.experiments.arguments import OneLineParser, add_run_arguments, check_run_arguments, usage_error
+from hrljax.experiments.arguments import (OneLineParser, add_devices_argument, add_run_arguments, check_run_arguments,
+                                          request_devices, run_devices, usage_error)
 from hrljax.experiments.evosax_agents import check_evosax_algorithm, evosax_name
 from hrljax.experiments.result_dirs import (commit_results, finite_experiments, run_summary, staging, writable_parent,
                                             write_metrics)
@@ -96,6 +97,7 @@ def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
     p.add_argument("--deterministic-evaluation", action="store_true",
                    help="evaluate the policies at their means (the thesis evaluates sampling them)")
     add_compile_cache_argument(p)
+    add_devices_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return p
 
@@ -163,7 +165,9 @@ def stage_results(res, exp, args, target: str, extra: Optional[dict] = None) -> 
 def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -> int:
     args = build_parser(prog).parse_args(argv)
     _check(args, prog)
-    enable_precision(args.precision)  # first, before any array is created
+    lanes = args.experiments * (len(args.grid[1]) if args.grid else 1)
+    request_devices(args, prog, lanes)  # first: before JAX starts
+    enable_precision(args.precision)  # before any array is created
     if evosax_name(args.algorithm) is not None:  # importing evosax creates arrays: after the x64 switch
         problem = check_evosax_algorithm(args.algorithm)
         if problem is not None:
@@ -175,6 +179,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
         usage_error(prog, str(err).splitlines()[0])
     from hrljax.experiments.protocol import make_runner, run_protocol
 
+    devices = run_devices(args, prog, lanes)
     lanes, ids, lane_values = args.experiments, None, {}
     if args.grid:
         name, _, grid_values = args.grid
@@ -183,7 +188,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
     values = {**{k: v for k, (_, v) in args.overrides.items()}, **lane_values}
     first = args.first_experiment if ids is None else 0  # a grid's lanes name their experiments
     runner = make_runner(exp, lanes, args.seed, first, experiment_ids=ids,
-                         deterministic_evaluation=args.deterministic_evaluation)
+                         deterministic_evaluation=args.deterministic_evaluation, devices=devices)
     try:
         check_hyper_values(runner.compiled, values)
     except ConfigError as err:
@@ -196,6 +201,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
                            eval_episodes=args.eval_episodes, runner=runner, experiment_ids=ids,
                            transform_state=(lambda st: set_hyper(st, exp.diagram, values)) if values else None)
         overrides = {"overrides": {k: v for k, (_, v) in args.overrides.items()}} if args.overrides else {}
+        overrides["devices"] = devices
         if args.deterministic_evaluation:
             overrides["deterministic_evaluation"] = True
         if args.grid is None:

@@ -24,15 +24,15 @@ __all__ = ["THESIS_TRAJECTORY_POINTS", "Results", "Stopped", "check_precision", 
 
 
 def make_runner(exp: Experiment, n_experiments: int, seed: int = 0, first_experiment: int = 0,
-                record: Optional[Recording] = None, experiment_ids=None, deterministic_evaluation: bool = False
-                ) -> Runner:
+                record: Optional[Recording] = None, experiment_ids=None, deterministic_evaluation: bool = False,
+                devices=None) -> Runner:
     """A runner for ``exp`` in its precision, recording what ``record`` asks for (nothing when ``None``);
-    ``experiment_ids`` and ``deterministic_evaluation`` as :class:`~hrljax.Runner` and
+    ``experiment_ids``, ``devices`` and ``deterministic_evaluation`` as :class:`~hrljax.Runner` and
     :func:`~hrljax.compile_diagram` take them."""
     compiled = compile_diagram(exp.diagram, exp.env, precision=exp.precision,
                                deterministic_evaluation=deterministic_evaluation)
     return Runner(compiled, n_experiments, seed=seed, first_experiment=first_experiment,
-                  record=Recording() if record is None else record, experiment_ids=experiment_ids)
+                  record=Recording() if record is None else record, experiment_ids=experiment_ids, devices=devices)
 
 
 def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int] = None, seed: int = 0,

@@ -36,7 +36,8 @@ from typing import List, Optional, Sequence
 from hrljax.experiments.campaign_runs import precheck_resume, run_campaign
 from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.report import build_report
-from hrljax.experiments.arguments import OneLineParser, check_run_arguments, usage_error
+from hrljax.experiments.arguments import (OneLineParser, add_devices_argument, check_run_arguments, request_devices,
+                                          run_devices, usage_error)
 from hrljax.experiments.thesis_campaigns import Campaign, campaigns
 
 
@@ -62,6 +63,10 @@ def build_parser(prog: str = "reproduce_thesis.py") -> argparse.ArgumentParser:
 
     add_precision_argument(p)
     add_compile_cache_argument(p)
+    add_devices_argument(p)
+    p.add_argument("--side-by-side", type=int, default=None, metavar="K",
+                   help="campaigns run at the same time, each on its share of the --devices (default: one campaign "
+                   "per device, longest first; the numbers are the same either way)")
     p.add_argument("--sync-every", type=int, default=5, metavar="N",
                    help="epochs between sync points (checkpoint, progress bar); in between every experiment runs "
                    "at its own pace (default 5)")
@@ -98,6 +103,8 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
     check_run_arguments(args, prog)
     if args.sync_every < 1:
         usage_error(prog, f"--sync-every must be >= 1, got {args.sync_every}")
+    if args.side_by_side is not None and args.side_by_side < 1:
+        usage_error(prog, f"--side-by-side must be >= 1, got {args.side_by_side}")
     try:
         os.makedirs(args.out, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".probe-", dir=args.out)  # unique: several runs may share DIR
@@ -106,8 +113,14 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
     except OSError as err:
         usage_error(prog, f"--out {args.out!r} cannot be written: {err.strerror or err}")
     if not args.report_only:
+        request_devices(args, prog, args.experiments)  # before JAX starts
         enable_precision(args.precision)  # before any array is created
         enable_compile_cache(not args.no_compile_cache)
+        n_devices = run_devices(args, prog, args.experiments)
+        at_once = min(n_devices, len(selected)) if args.side_by_side is None else args.side_by_side
+        if at_once > n_devices:
+            usage_error(prog, f"--side-by-side {at_once} is more than the {n_devices} device(s): each campaign needs "
+                        "at least one")
 
     from hrljax.checkpoint import CheckpointError
 
@@ -118,11 +131,22 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
                 precheck_resume(selected, args.out, args)
             except CheckpointError as err:
                 usage_error(prog, str(err))
-        for c in selected:
-            try:
-                run_campaign(c, args.out, args, log=lambda m: print(m, flush=True))
-            except CheckpointError as err:
-                usage_error(prog, str(err))
+        import jax
+
+        from hrljax.experiments.campaign_slots import device_slots, run_side_by_side
+
+        slots = device_slots(jax.local_devices()[:n_devices], at_once)
+        alone = len(slots) == 1  # side by side: one log line per finished campaign, no progress bars
+
+        def run(c, devices):
+            return run_campaign(c, args.out, args, log=lambda m: print(m, flush=True),
+                                devices=devices if len(devices) > 1 or not alone else None,
+                                progress=(not args.no_progress) and alone)
+
+        try:
+            run_side_by_side(selected, slots, run)
+        except CheckpointError as err:
+            usage_error(prog, str(err))
     notes = []
     if not args.report_only:
         notes.append(f"This invocation ran {len(selected)} campaign(s) in {time.perf_counter() - t0:.0f} s "
