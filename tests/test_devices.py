@@ -20,14 +20,14 @@ import jax
 jax.config.update("jax_num_cpu_devices", 2)
 import numpy as np
 from hrljax import Recording, Runner
-from hrljax.experiments import experiment
+from hrljax.experiments.flat import flat
 from hrljax.experiments.protocol import make_runner, run_protocol
 from hrljax.protocol import Stopped
 
-exp = experiment("pgpe", "small", precision="float32")
+exp = flat("pgpe", "small", n_episodes_per_fit=2, precision="float32")  # a fit every other episode
 n = 5
 record = Recording(trajectory_experiments=(4, 1), trajectory_episodes=1, trajectory_max_steps=60,
-                   fit_params={"agent": lambda s: s.learner.rho.mu})
+                   fit_params={"agent": lambda s: s.rho.mu})
 compiled = make_runner(exp, n, 0, 0, record).compiled
 def leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
@@ -102,7 +102,7 @@ def _cli(*args, cwd=ROOT):
 
 @pytest.mark.parametrize("args, message", [
     (["--devices", "0"], "--devices must be >= 1, got 0"),
-    (["--devices", "3", "--experiments", "2"], "--devices 3 is more than the 2 experiment(s)"),
+    (["--devices", "3", "--experiments", "2"], "--devices 3 is more than the 2 experiment(s): at most one device per experiment"),
 ])
 def test_bad_device_counts_exit_2_with_one_line(tmp_path, capsys, args, message):
     from hrljax.experiments.cli import main
