@@ -29,7 +29,7 @@ from jax.flatten_util import ravel_pytree
 
 from hrljax.blocks.base import Block, Buffers, FitPhase, SparsePhase, flat_inputs, input_size
 from hrljax.errors import ControlBlockError
-from hrljax.learners.base import Dataset, EpisodeTable, Learner, StepBuffer, learned_params
+from hrljax.learners.base import Dataset, EpisodeTable, Learner, learned_params, pack_step, unpack_steps
 from hrljax.precision import compute_dtype, index_dtype, real_dtype
 from hrljax.rows import set_row
 
@@ -57,27 +57,7 @@ class ControlState(NamedTuple):
     output: jax.Array
     alarm: jax.Array
     core: ControlCore
-    data: Buffers  # (step rows [C, W] real, episode rows [E, 1 + info] compute), packed: see _pack_step
-
-
-def _pack_step(s, a, r, s_next, absorbing, last) -> jax.Array:
-    """One step-buffer row ``[s, a, r, s', absorbing, last]`` as a vector of the real dtype.
-
-    The dataset is stored packed, one row per transition, so that recording it is one row write
-    per cycle (:func:`hrljax.rows.set_row`) instead of one per field (measured with scatters:
-    2.4 -> 0.8 us for 100 experiments); the fit
-    reads it through :func:`_unpack_steps` (exact: actions and flags are small integers).
-    """
-    real = lambda x: jnp.ravel(x).astype(real_dtype())  # noqa: E731
-    return jnp.concatenate([real(s), real(a), real(r), real(s_next), real(absorbing), real(last)])
-
-
-def _unpack_steps(rows, ds: int, a_spec) -> StepBuffer:
-    n, da = rows.shape[0], math.prod(a_spec.shape)
-    col = lambda k: rows[:, k]
-    return StepBuffer(s=rows[:, :ds], a=rows[:, ds:ds + da].reshape((n,) + tuple(a_spec.shape)).astype(a_spec.dtype),
-                      r=col(ds + da), s_next=rows[:, ds + da + 1:2 * ds + da + 1],
-                      absorbing=col(2 * ds + da + 1) > 0.5, last=col(2 * ds + da + 2) > 0.5)
+    data: Buffers  # (step rows [C, W] real, episode rows [E, 1 + info] compute), packed: see learners.base.pack_step
 
 
 # ControlBlockError lives in hrljax.errors (a DiagramError, hence a ValueError); re-exported here.
@@ -176,7 +156,7 @@ def _init(cfg: ControlSettings, key, input_specs):
     info_spec = jax.eval_shape(learner.episode_info, lstate)
     a0 = jnp.zeros(a_spec.shape, a_spec.dtype)
     z = jnp.zeros((ds,), real_dtype())
-    width = _pack_step(z, a0, 0.0, z, False, False).shape[0]
+    width = pack_step(z, a0, 0.0, z, False, False).shape[0]
     n_info = sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(info_spec))
     steps = jnp.zeros((cfg.step_capacity, width), real_dtype())
     episodes = jnp.zeros((cfg.episode_capacity, 1 + n_info), compute_dtype())
@@ -240,7 +220,7 @@ def _step(cfg: ControlSettings, state, inputs, ctx):
     keep = recorded & ctx.learn if learning else None  # rows are kept only while learning
     if learning:  # data is only ever read by a fit, and evaluation runs never fit
         if cfg.step_capacity:
-            row = _pack_step(c.s_pending, c.a_pending, ctx.reward, s, ctx.absorbing | term, ctx.last | local_last)
+            row = pack_step(c.s_pending, c.a_pending, ctx.reward, s, ctx.absorbing | term, ctx.last | local_last)
             at = jnp.where(keep, n_rows, cfg.step_capacity)  # out of range -> dropped
             steps = set_row(steps, at, row)
         at = jnp.where(keep & ep_end, ep_count, cfg.episode_capacity)
@@ -292,7 +272,8 @@ def _dataset(cfg: ControlSettings, state) -> Dataset:
     one = cfg.learner.episode_info(c.learner)
     flat, unravel = ravel_pytree(one)
     info = jax.vmap(lambda x: unravel(x.astype(flat.dtype)))(table[:, 1:]) if flat.size else one
-    steps = _unpack_steps(rows, c.s_pending.shape[0], c.a_pending)
+    ds = c.s_pending.shape[0]
+    steps = unpack_steps(rows, ds, c.a_pending.shape, c.a_pending.dtype)._replace(packed=rows)
     return Dataset(steps, c.n_rows, EpisodeTable(J=table[:, 0], info=info), c.ep_count)
 
 

@@ -8,8 +8,9 @@ theta in [-pi, pi] (theta_dot ignored) -> 150 one-hot features.
 * ``gpomdp``: diagonal Gaussian a ~ N(w . phi, sigma^2), w = 0, sigma = 0.03 learned (std in
   the parameter vector), GPOMDP with the adaptive step eps = 1e-5, fit every 40 episodes,
   evaluation 40 episodes; the M-2018 score aliasing when the preset says so. Its step buffer
-  holds 40 x 5000 rows (9.6 MB per experiment); the fit visits only the valid rows, in chunks,
-  with a baseline table bounded by the horizon (``max_episode_steps``).
+  holds 40 x 5000 rows (19.2 MB per experiment in float64) of which ~4 000 are valid; the fit
+  walks only the valid rows, one at a time (``row_walk``), with a baseline table bounded by the
+  horizon (``max_episode_steps``).
 * ``pgpe`` / ``reps`` / ``rwr``: deterministic a = w . phi, theta = w ~ N(mu, diag sigma^2)
   (150-D), mu = 0, sigma = 0.4; PGPE with the adaptive step eps = 1.5, REPS with KL bound 1.0,
   RWR with beta = 0.7; fit every 20 episodes, evaluation 20 episodes.
@@ -64,7 +65,7 @@ def flat(algorithm: str = "gpomdp", domain: str = "small", preset: str | Preset 
     if algorithm == "gpomdp":
         policy = diag_gaussian(phi, np.zeros((1, phi.n_features)), 0.03)
         learner = gpomdp(policy, adaptive_step(1e-5), GAMMA, aliasing=p.gpomdp_aliasing,
-                         max_episode_steps=env.horizon)
+                         max_episode_steps=env.horizon, row_walk=True)
         fit_every, n_eval = 40, 40
     else:
         policy = deterministic_linear(phi, 1)

@@ -23,6 +23,7 @@ from hrljax.learners.base import (
     no_episode_start,
     policy_obs,
     policy_params,
+    step_rows,
     valid_mask,
 )
 from hrljax.policies import Policy
@@ -230,15 +231,15 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         first = k * B
         lo = jnp.minimum(first, capacity - B)  # the last chunk may overlap the previous one
         j0 = first - lo  # the chunk's first new row; rows before it were processed already
-        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, lo, B)
+        rows = step_rows(steps, lo, B)
         take = (j >= j0) & (lo + j < n_steps)
-        last = jnp.asarray(sl(steps.last), bool) & take
+        last = jnp.asarray(rows.last, bool) & take
         start = take & jnp.where(j == j0, run.last, jnp.concatenate([jnp.zeros((1,), bool), last[:-1]]))
         start_at = jax.lax.cummax(jnp.where(start, j, -1))
         t = jnp.where(start_at >= 0, j - start_at, run.t + j - j0)
         ends = last.astype(ix)
         ep = run.ep + jnp.cumsum(ends, dtype=ix) - ends  # episode ends strictly before the row
-        s_rows, a_rows = sl(steps.s), sl(steps.a)
+        s_rows, a_rows = rows.s, rows.a
         if static_chunks:  # zero cotangent times a NaN partial of a garbage row would be NaN
             s_rows, a_rows = (jnp.where(take.reshape((B,) + (1,) * (x.ndim - 1)), x, jnp.zeros((), x.dtype))
                               for x in (s_rows, a_rows))
@@ -249,7 +250,7 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
         psi = psi + jnp.where(cont[:, None], run.psi[None, :], 0.0)
         psi = jnp.where(take[:, None], psi, 0.0)
         rho = jnp.where(take, jnp.power(jnp.asarray(gamma, cd), t.astype(cd))
-                        * jnp.asarray(sl(steps.r), cd), 0.0)
+                        * jnp.asarray(rows.r, cd), 0.0)
         nxt = Run(psi[-1], last[-1], t[-1] + 1, ep[-1] + ends[-1])
         return psi, take, last, t, ep, rho, nxt
 
@@ -285,16 +286,95 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
     return g / jnp.maximum(n_complete, 1).astype(cd)
 
 
+def gpomdp_gradient_rows(score_fn, steps, n_steps: Array, n_episodes: int, gamma: float,
+                         aliasing: bool = False, max_episode_steps: Optional[int] = None) -> Array:
+    """:func:`gpomdp_gradient` by two walks over the valid rows, one row at a time.
+
+    Same estimator and conventions as :func:`gpomdp_gradient_chunked` (baseline over all valid
+    rows, gradient over complete episodes, N = complete episodes), with every sum taken row by
+    row in the buffer's order, as a ``for`` loop over the rows would (and numpy's ``cumsum``):
+
+      walk 1:  psi_t = psi_{t-1} + score_t (restarting at an episode's first row),
+               num[t] += rho_t psi_t^2,  den[t] += psi_t^2,  psi_end[i] = psi at episode i's last row
+      walk 2:  g += (rho_t - b_t) psi_used   over the rows of complete episodes,
+               b_t = num[t] / den[t] (non-finite -> 0)
+
+    A walk costs O(P) per valid row, with no per-chunk work: on a mostly empty buffer (the flat
+    GPOMDP's 200 000 rows hold ~4 000) it is several times cheaper than the chunked passes, whose
+    prefix sums take log(chunk) sweeps over every row of a chunk. It rounds like a sequential sum,
+    so its last bits differ from :func:`gpomdp_gradient_chunked`'s (tree-shaped prefix sums).
+    Reverse-mode autodiff through it is not possible (the walks' trip count is traced).
+
+    Args: as :func:`gpomdp_gradient_chunked` (``steps`` is read one row at a time,
+    :func:`~hrljax.learners.base.step_rows`).
+    """
+    cd, ix = compute_dtype(), index_dtype()
+    capacity = steps.r.shape[0]
+    p_spec = jax.eval_shape(score_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
+                            jax.ShapeDtypeStruct(steps.a.shape[1:], steps.a.dtype))
+    P = p_spec.shape[0]
+    if capacity == 0:
+        return jnp.zeros((P,), cd)
+    T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
+    E = max(1, int(n_episodes))
+    n_steps = jnp.minimum(jnp.asarray(n_steps, ix), capacity)
+    gamma_c = jnp.asarray(gamma, cd)
+
+    class Walk(NamedTuple):  # where the walk is after a row
+        psi: Array  # [P] score prefix of the running episode (0 before its first row)
+        t: Array  # step-in-episode index of the next row
+        ep: Array  # episode ends so far
+
+    def visit(k, w: Walk):
+        """Row ``k``: its psi, t, episode index, rho and last flag, and the walk after it."""
+        row = step_rows(steps, k, 1)
+        psi = w.psi + score_fn(row.s[0], row.a[0]).astype(cd)
+        rho = jnp.power(gamma_c, w.t.astype(cd)) * jnp.asarray(row.r[0], cd)
+        last = jnp.asarray(row.last[0], bool)
+        nxt = Walk(jnp.where(last, 0.0, psi), jnp.where(last, 0, w.t + 1), w.ep + last.astype(ix))
+        return psi, w.t, w.ep, rho, last, nxt
+
+    walk0 = Walk(jnp.zeros((P,), cd), jnp.zeros((), ix), jnp.zeros((), ix))
+
+    def walk1(k, carry):
+        w, num, den, psi_end = carry
+        psi, t, ep, rho, last, w = visit(k, w)
+        tt = jnp.where(t < T, t, T)  # past the table: dropped
+        psi2 = jnp.square(psi)
+        num = add_rows(num, tt[None], (rho * psi2)[None])
+        den = add_rows(den, tt[None], psi2[None])
+        if aliasing:
+            psi_end = add_rows(psi_end, jnp.where(last & (ep < E), ep, E)[None], psi[None])
+        return w, num, den, psi_end
+
+    zT = jnp.zeros((T, P), cd)
+    psi_end0 = jnp.zeros((E, P), cd) if aliasing else ()
+    w, num, den, psi_end = jax.lax.fori_loop(0, n_steps, walk1, (walk0, zT, zT, psi_end0))
+    n_complete = w.ep
+
+    def walk2(k, carry):
+        w, g = carry
+        psi, t, ep, rho, _, w = visit(k, w)
+        tb = jnp.clip(t, 0, T - 1)
+        b = finite_ratio(num[tb], den[tb])
+        used = psi_end[jnp.clip(ep, 0, E - 1)] if aliasing else psi
+        return w, g + jnp.where(ep < n_complete, (rho - b) * used, 0.0)
+
+    _, g = jax.lax.fori_loop(0, n_steps, walk2, (walk0, jnp.zeros((P,), cd)))
+    return g / jnp.maximum(n_complete, 1).astype(cd)
+
+
 def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float,
            aliasing: bool = False, max_episode_steps: Optional[int] = None,
-           chunk: Optional[int] = None, static_chunks: bool = False) -> Learner:
+           chunk: Optional[int] = None, static_chunks: bool = False, row_walk: bool = False) -> Learner:
     """GPOMDP learner, step-based (``needs_steps=True``).
 
     State :class:`GPOMDPState` ``(params, opt_state)``; ``act`` samples ``policy``. ``fit``
     computes the scores grad_params log pi(a|s) of every valid row, the GPOMDP direction g of
     :func:`gpomdp_gradient` over the flattened parameter vector, and applies
     ``updates, opt = optimizer.update(-g, opt, params); params += updates`` (maximising).
-    The fit computes g with :func:`gpomdp_gradient_chunked` (same value, bounded memory).
+    The fit computes g with :func:`gpomdp_gradient_chunked` (same value, bounded memory), or
+    with ``row_walk`` by :func:`gpomdp_gradient_rows`.
 
     Args:
       policy: a differentiable :class:`~hrljax.policies.Policy`.
@@ -308,8 +388,15 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
       static_chunks: visit every chunk of the buffer, valid or not (a static trip count), so
         that ``jax.grad`` of ``fit`` works (see :func:`gpomdp_gradient_chunked`); same g, but a
         fit costs its whole capacity. For meta-gradients; the thesis runs leave it off.
+      row_walk: compute g row by row (:func:`gpomdp_gradient_rows`): the same estimator, summed
+        sequentially (last bits differ from the chunked passes), several times cheaper when a
+        big buffer holds few valid rows (the flat agent's 40 x 5000 rows; measured 3 ms instead
+        of 27-99 ms a fit). Not with ``chunk`` or ``static_chunks``.
     """
     gamma = float(gamma)
+    if row_walk and (chunk is not None or static_chunks):
+        raise ValueError("gpomdp: row_walk walks the valid rows one at a time; it takes no chunk and no "
+                         f"static_chunks (got chunk={chunk!r}, static_chunks={static_chunks!r})")
 
     def fit(state: GPOMDPState, dataset: Dataset) -> GPOMDPState:
         steps = dataset.steps
@@ -318,8 +405,12 @@ def gpomdp(policy: Policy, optimizer: optax.GradientTransformation, gamma: float
         def flat_score(s, a):
             return jax.grad(lambda p: policy.log_prob(unravel(p), s, a))(flat)
 
-        g = gpomdp_gradient_chunked(flat_score, steps, dataset.n_steps, dataset.episodes.J.shape[0],
-                                    gamma, aliasing, max_episode_steps, chunk, static_chunks)
+        if row_walk:
+            g = gpomdp_gradient_rows(flat_score, steps, dataset.n_steps, dataset.episodes.J.shape[0], gamma,
+                                     aliasing, max_episode_steps)
+        else:
+            g = gpomdp_gradient_chunked(flat_score, steps, dataset.n_steps, dataset.episodes.J.shape[0],
+                                        gamma, aliasing, max_episode_steps, chunk, static_chunks)
         return GPOMDPState(*ascent_step(optimizer, state.params, state.opt_state, unravel(g)))
 
     return policy_gradient(policy, optimizer, fit, gamma, "GPOMDP-M2018" if aliasing else "GPOMDP")
