@@ -115,6 +115,8 @@ def append_rows(history, count, fitted, index=()):
 
 
 DENSE_MAX_ELEMENTS = 64  # a rare phase writing at most this many values per lane runs densely
+COMPACT_LANES = 32  # in a batch of at least COMPACT_MIN_BATCH lanes, up to this many are computed as a block
+COMPACT_MIN_BATCH = 256
 
 
 def _written_leaves(fn, lane) -> list:
@@ -144,6 +146,11 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
       once, kept where ``which`` (about the cost of two visits). Either way the result leaves
       the ``cond`` computed once: fused into every consumer instead, XLA would recompute a
       random draw in each.
+    * *compact*, in a batch of :data:`COMPACT_MIN_BATCH` lanes or more, when between two and
+      :data:`COMPACT_LANES` lanes need it: those lanes are gathered into a block, ``fn`` runs
+      on the block and the rows are written back. In a big batch some lane needs a reset in
+      nearly every cycle; dense, that would cost a reset of every lane per cycle (a
+      10 000-lane run computed its rare phases for all lanes in every cycle).
 
     Measured on 100 lanes of H-PGPE evaluation: 26.5 (always lane by lane) / 17.6 (always
     dense) / 17.5 us per cycle on the small domain, 23.3 / 24.5 / 21.1 on the regular one, whose
@@ -175,11 +182,29 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
 
         return jax.lax.while_loop(lambda c: jnp.any(c[1]), visit, (written(small), which))[0]
 
+    def compact(_):
+        n = jnp.sum(which.astype(index_dtype()))
+        # the k-th lane that needs it: the first whose running count reaches k + 1 (no scatter, unlike nonzero)
+        count = jnp.cumsum(which.astype(index_dtype()))
+        k = jnp.arange(1, COMPACT_LANES + 1, dtype=index_dtype())
+        idx = jnp.searchsorted(count, jnp.minimum(k, n), method="scan").astype(index_dtype())  # spares: the last
+        block = jax.tree_util.tree_map(lambda x: x[idx], small)
+        new = written(jax.vmap(lane_fn)(block, idx))
+
+        def write(k, out):  # row updates, not a scatter (see hrljax.rows)
+            return [o.at[idx[k]].set(y[k]) for o, y in zip(out, new)]
+
+        return jax.lax.fori_loop(0, n, write, written(small))
+
     unchanged = lambda _: written(small)  # noqa: E731
-    if per_lane > DENSE_MAX_ELEMENTS:
+    n = jnp.sum(which.astype(index_dtype()))
+    if which.shape[0] >= COMPACT_MIN_BATCH:  # none / one / a block of up to COMPACT_LANES / every lane
+        mode = jnp.where(n <= 1, n, jnp.where(n <= COMPACT_LANES, 2, 3))
+        out = jax.lax.switch(mode, (unchanged, lane_by_lane, compact, every_lane if per_lane <= DENSE_MAX_ELEMENTS
+                                    else lane_by_lane), None)
+    elif per_lane > DENSE_MAX_ELEMENTS:
         out = jax.lax.cond(jnp.any(which), lane_by_lane, unchanged, None)
     else:  # one lane: visit it; more: all at once (computing every lane costs about two visits)
-        n = jnp.sum(which.astype(index_dtype()))
         out = jax.lax.switch(jnp.minimum(n, 2), (unchanged, lane_by_lane, every_lane), None)
     out = iter(out)
     merged = [next(out) if c else x for x, c in zip(leaves, changed)]

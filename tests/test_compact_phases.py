@@ -1,0 +1,25 @@
+"""Rare phases in big batches run on a compact block of the lanes that need them: same numbers."""
+import jax
+import numpy as np
+
+import hrljax.engine.speed as speed
+from hrljax import Runner, compile_diagram
+from hrljax.experiments.flat import flat
+
+
+def _learn(monkeypatch, compact: bool):
+    if compact:  # a 12-lane batch counts as big: 2..4 lanes needing a reset run as a block
+        monkeypatch.setattr(speed, "COMPACT_MIN_BATCH", 8)
+        monkeypatch.setattr(speed, "COMPACT_LANES", 4)
+    exp = flat("pgpe", "small", n_episodes_per_fit=3, precision="float32")
+    runner = Runner(compile_diagram(exp.diagram, exp.env, precision="float32"), 12, seed=3)
+    state, metrics = runner.learn(runner.init(), 7)
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves((state, metrics))]
+
+
+def test_compact_block_gives_the_dense_numbers(monkeypatch):
+    dense = _learn(monkeypatch, False)
+    compact = _learn(monkeypatch, True)
+    assert len(dense) == len(compact)
+    for a, b in zip(dense, compact):
+        np.testing.assert_array_equal(a, b)
