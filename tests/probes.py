@@ -84,7 +84,8 @@ def probe_learner(dataset_like: Dataset | None = None, gamma: float = 1.0, needs
         return (1000.0 * state.n_fits + state.n_starts).astype(jnp.float32)[None]
 
     def fit(state, dataset):
-        return state._replace(n_fits=state.n_fits + 1, last_fit=dataset)
+        # the fields, not the packed rows they were read from (the state keeps one structure)
+        return state._replace(n_fits=state.n_fits + 1, last_fit=dataset._replace(steps=dataset.steps._replace(packed=None)))
 
     return Learner(init, episode_start, act, fit, lambda s: s.n_starts, gamma, needs_steps, "probe")
 

@@ -49,6 +49,21 @@ def _write_lane(batch, i, old, new):
     return jax.tree_util.tree_map(lambda x, o, y: x if y is o else x.at[i].set(y), batch, old, new)
 
 
+def visit_lanes(which, visit, carry):
+    """``carry = visit(i, carry)`` for every lane ``i`` where ``which``, in increasing order.
+
+    The ``k``-th lane is found by a binary search of the running count of ``which`` (computed
+    once), not by a pass over every lane per visit: in a 10 000-lane batch, where a hundred lanes
+    may end an episode in one cycle, a pass per visit made the visits cost more than the cycle.
+    """
+    count = jnp.cumsum(which.astype(index_dtype()))
+
+    def body(k, carry):
+        return visit(jnp.searchsorted(count, k + 1, method="scan").astype(index_dtype()), carry)
+
+    return jax.lax.fori_loop(jnp.zeros((), index_dtype()), count[-1], body, carry)
+
+
 def fit_due(lanes: LaneState, name: str, phase, row=None):
     """Fit block ``name`` in the lanes that are due; returns ``(lanes, fitted)``.
 
@@ -83,9 +98,8 @@ def fit_due(lanes: LaneState, name: str, phase, row=None):
         bs, fitted = jax.lax.cond(jnp.any(due), fit_all, lambda c: c, (bs, fitted))
         return lanes._replace(blocks={**lanes.blocks, name: bs}), fitted
 
-    def fit_one(carry):
-        small, due, out = carry
-        i = jnp.argmax(due)
+    def fit_one(i, carry):
+        small, out = carry
         lane = jax.tree_util.tree_map(lambda x: x[i], bs)
         new = phase.fit(lane)
         # the data buffers (read-only here) stay out of the loop and cond carries, which would
@@ -93,12 +107,12 @@ def fit_due(lanes: LaneState, name: str, phase, row=None):
         small = _write_lane(small, i, strip_data(lane), strip_data(new))
         if out is not None:
             out = (out[0].at[i].set(fit_row(row, new)), out[1].at[i].set(True))
-        return small, due.at[i].set(False), out
+        return small, out
 
     def fit_all_due(carry):
-        return jax.lax.while_loop(lambda c: jnp.any(c[1]), fit_one, carry)
+        return visit_lanes(due, fit_one, carry)
 
-    small, _, fitted = jax.lax.cond(jnp.any(due), fit_all_due, lambda c: c, (strip_data(bs), due, fitted))
+    small, fitted = jax.lax.cond(jnp.any(due), fit_all_due, lambda c: c, (strip_data(bs), fitted))
     return lanes._replace(blocks={**lanes.blocks, name: restore_data(small, bs)}), fitted
 
 
@@ -173,14 +187,12 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
         return written(jax.vmap(lambda lane, w, i: select_tree(w, lane_fn(lane, i), lane))(small, which, lane_index))
 
     def lane_by_lane(_):
-        def visit(carry):
-            out, left = carry
-            i = jnp.argmax(left)
+        def visit(i, out):
             # lane i's own values are still the original ones: read them from ``small``
             new = written(lane_fn(jax.tree_util.tree_map(lambda x: x[i], small), i))
-            return [o.at[i].set(y) for o, y in zip(out, new)], left.at[i].set(False)
+            return [o.at[i].set(y) for o, y in zip(out, new)]
 
-        return jax.lax.while_loop(lambda c: jnp.any(c[1]), visit, (written(small), which))[0]
+        return visit_lanes(which, visit, written(small))
 
     def compact(_):
         n = jnp.sum(which.astype(index_dtype()))
