@@ -351,28 +351,46 @@ def _host_leaves(tree) -> tuple:
     return out, treedef
 
 
-def _pack(leaves: List[np.ndarray]) -> bytes:
+def _pack(arrays: dict) -> bytes:
+    """``{name: numpy array}`` as the bytes of an ``.npz`` (no pickle); nothing for no arrays."""
+    if not arrays:
+        return b""
     buf = io.BytesIO()
-    np.savez(buf, **{str(i): a for i, a in enumerate(leaves)})
+    np.savez(buf, **arrays)
     return buf.getvalue()
 
 
-def _unpack(payload: bytes, treedef):
+def _unpack(payload: bytes) -> dict:
+    if not payload:
+        return {}
+    with np.load(io.BytesIO(payload), allow_pickle=False) as z:
+        return {name: z[name] for name in z.files}
+
+
+def _as_tree(arrays: dict, treedef):
     import jax
 
-    with np.load(io.BytesIO(payload), allow_pickle=False) as z:
-        leaves = [z[str(i)] for i in range(len(z.files))]
-    if len(leaves) != treedef.num_leaves:
-        raise ValueError(f"another process sent {len(leaves)} leaves, this one expects {treedef.num_leaves}: the "
+    if len(arrays) != treedef.num_leaves:
+        raise ValueError(f"another process sent {len(arrays)} leaves, this one expects {treedef.num_leaves}: the "
                          "processes run different programs")
-    return jax.tree_util.tree_unflatten(treedef, leaves)
+    return jax.tree_util.tree_unflatten(treedef, [arrays[f"leaf{i}"] for i in range(len(arrays))])
+
+
+def _named(leaves: list) -> dict:
+    return {f"leaf{i}": a for i, a in enumerate(leaves)}
+
+
+def gather_named(arrays: dict) -> list:
+    """Every process's ``{name: numpy array}`` in process order, on every process (the names and
+    shapes may differ between processes)."""
+    return [_unpack(p) for p in _allgather_bytes(_pack({k: np.asarray(v) for k, v in arrays.items()}))]
 
 
 def gather(tree) -> list:
     """Every process's ``tree`` (numpy leaves, PRNG keys as key data), in process order, on every
     process. Each process passes a tree of the same structure; shapes and sizes may differ."""
     leaves, treedef = _host_leaves(tree)
-    return [_unpack(p, treedef) for p in _allgather_bytes(_pack(leaves))]
+    return [_as_tree(a, treedef) for a in gather_named(_named(leaves))]
 
 
 def concat_rows(trees: list):
@@ -407,7 +425,7 @@ def broadcast(tree):
     """Process 0's ``tree`` (numpy leaves, PRNG keys as key data) on every process; the others
     pass a tree of the same structure (any shapes: only its structure is used)."""
     leaves, treedef = _host_leaves(tree)
-    return _unpack(_broadcast_bytes(_pack(leaves) if process_id() == 0 else b""), treedef)
+    return _as_tree(_unpack(_broadcast_bytes(_pack(_named(leaves)) if process_id() == 0 else b"")), treedef)
 
 
 def broadcast_json(value: Any = None) -> Any:

@@ -38,7 +38,7 @@ import math
 import os
 import re
 import time
-from typing import Callable, NamedTuple, Optional, Sequence
+from typing import TYPE_CHECKING, Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +55,9 @@ from hrljax.engine.plan import Plan, sync_points
 from hrljax.engine.runner import Runner, ScheduleRunner
 from hrljax.parameters import learned_params
 from hrljax.precision import Precision
+
+if TYPE_CHECKING:
+    from hrljax.cluster_run import Share
 
 
 class Results(NamedTuple):
@@ -97,7 +100,7 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
                  checkpoint: Optional[str] = None, resume: bool = False, campaign: Optional[str] = None,
                  settings: Optional[dict] = None, description: Optional[str] = None,
                  on_epoch: Optional[Callable[[int], None]] = None, transform_state: Optional[Callable] = None,
-                 sync_every: int = 5, devices: DeviceSpec = None) -> Results:
+                 sync_every: int = 5, devices: DeviceSpec = None, share: Optional["Share"] = None) -> Results:
     """Run the protocol on ``n_experiments`` experiments of ``compiled``; returns its evaluation curves.
 
     Experiment lane ``j`` draws from ``fold_in(PRNGKey(seed), experiment_ids[j])`` (default
@@ -127,21 +130,33 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
         with ``runner``, which has its own): ``None`` or ``1`` one device, an int ``D`` the first
         ``D`` local devices, or a list (:mod:`hrljax.engine.devices`). The numbers are the same on
         any number of devices, bit for bit.
+      share: this process's :class:`~hrljax.cluster_run.Share` of a run shared by several processes.
+        ``n_experiments``, ``first_experiment``, ``experiment_ids`` and ``record`` then describe the
+        whole run; the runner (given or built here) runs this process's lanes only. Process 0
+        writes the whole run's checkpoints (every process passes the same ``checkpoint``), every
+        process resumes its rows of them, and every process returns the whole run's results
+        (``state`` ``None``).
     """
     t_start = time.perf_counter()
+    if share is not None:
+        n_experiments, first_experiment, experiment_ids, record = share.local(n_experiments, first_experiment,
+                                                                              experiment_ids, record)
     runner = _runner_for(compiled, runner, n_experiments, seed, first_experiment, experiment_ids, record, devices)
     record = runner.record if (runner.record.trajectory_experiments or runner.record.fit_params) else None
     points = tuple(p for p in trajectory_points if 0 <= p <= epochs)
     plan = Plan(epochs, learn_episodes, eval_episodes, points)
     campaign = campaign or compiled.env.name
     settings = {**(settings or {}), **protocol_settings(plan, runner, record, sync_every)}
+    if share is not None:
+        settings = share.settings(settings)
+    save, resume_from = (_save, _resume) if share is None else (share.save, share.resume)
     fresh = runner.init()
     if transform_state is not None:
         fresh = transform_state(fresh)
     tally = _empty_tally(runner, plan, record, fresh)
     state, resumed_from = fresh, None
     if checkpoint is not None and resume:
-        state, tally, resumed_from = _resume(checkpoint, campaign, settings, fresh, tally)
+        state, tally, resumed_from = resume_from(checkpoint, campaign, settings, fresh, tally)
     sched = runner.schedule(plan)
     compile_before, wall_before = sched.compile_s, float(tally["wall_s"])
     done_point = -1 if resumed_from is None else resumed_from
@@ -152,7 +167,7 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
             done_point = point
             if checkpoint is not None:
                 tally["wall_s"] = np.asarray(wall_before + time.perf_counter() - t_start, float)
-                _save(checkpoint, campaign, settings, point, sched.stripped(state), tally)
+                save(checkpoint, campaign, settings, point, sched.stripped(state), tally)
             _show(bar, tally, point)
             if on_epoch is not None:
                 on_epoch(point)
@@ -162,9 +177,10 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
         sched.on_progress = None
     state = jax.block_until_ready(sched.joined(state))
     wall = wall_before + time.perf_counter() - t_start
-    return Results(tally["J"], tally["L"], wall, sched.compile_s - compile_before, int(tally["lane_steps"].sum()),
-                   state, tally["diverged"], _records(record, plan, tally, runner.compiled.precision), resumed_from,
-                   runner.compiled.precision, tally["lane_steps"].copy())
+    res = Results(tally["J"], tally["L"], wall, sched.compile_s - compile_before, int(tally["lane_steps"].sum()),
+                  state, tally["diverged"], _records(record, plan, tally, runner.compiled.precision), resumed_from,
+                  runner.compiled.precision, tally["lane_steps"].copy())
+    return res if share is None else share.results(res)
 
 
 def _runner_for(compiled, runner, n_experiments, seed, first_experiment, experiment_ids, record,
@@ -193,14 +209,15 @@ def protocol_settings(plan: Plan, runner: Runner, record: Optional[Recording], s
     """The settings a checkpoint of this run records (and a resumed run must match)."""
     out = {"experiments": runner.n_experiments, "first_experiment": runner.first_experiment, "epochs": plan.epochs,
            "seed": runner.seed, "learn_episodes": plan.learn_episodes, "eval_episodes": plan.eval_episodes,
-           "record": _record_settings(record), "trajectory_points": list(plan.trajectory_points),
+           "record": record_settings(record), "trajectory_points": list(plan.trajectory_points),
            "sync_every": sync_every, "precision": runner.compiled.precision.name}
     if runner.experiment_ids is not None:
         out["experiment_ids"] = list(runner.experiment_ids)
     return out
 
 
-def _record_settings(record) -> Optional[dict]:
+def record_settings(record: Optional[Recording]) -> Optional[dict]:
+    """What a checkpoint records of ``record`` (``None``: nothing recorded)."""
     if record is None:
         return None
     out = {}
@@ -368,15 +385,22 @@ def _resume(directory: str, campaign: str, settings: dict, fresh, tally: dict):
     prefix = latest_checkpoint(directory)
     if prefix is None:
         return fresh, tally, None
+    loaded, point = read_checkpoint(prefix, campaign, settings, strip_data(fresh), tally)
+    state = restore_data(jax.tree_util.tree_map(jnp.asarray, loaded["state"]), fresh)
+    return state, jax.tree_util.tree_map(np.array, loaded["progress"]), point
+
+
+def read_checkpoint(prefix: str, campaign: str, settings: dict, stripped, tally: dict) -> tuple:
+    """``({"state": ..., "progress": ...}, point)``: the checkpoint ``prefix``, checked against
+    ``campaign``, ``settings`` and the templates ``stripped`` (a state without its dataset
+    buffers) and ``tally`` (the host-side progress before any sync point)."""
     # validate campaign/settings before looking at the arrays: the messages are clearer
     load_checkpoint_manifest(prefix, campaign, settings)
     manifest = read_manifest(prefix)
     shapes = (manifest.get("extra") or {}).get("fits", {})  # created lazily: their shapes are in the manifest
-    template = {"state": strip_data(fresh), "progress": {**tally, "fits": {
+    template = {"state": stripped, "progress": {**tally, "fits": {
         k: np.zeros(tuple(s), tally["J"].dtype) for k, s in shapes.items()}}}
-    loaded = load_checkpoint(prefix, template, campaign, settings).tree
-    state = restore_data(jax.tree_util.tree_map(jnp.asarray, loaded["state"]), fresh)
-    return state, jax.tree_util.tree_map(np.array, loaded["progress"]), int(manifest["epoch"])
+    return load_checkpoint(prefix, template, campaign, settings).tree, int(manifest["epoch"])
 
 
 def load_checkpoint_manifest(prefix: str, campaign: str, settings: dict) -> dict:

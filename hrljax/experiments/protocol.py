@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Callable, Optional, Sequence
 
 from hrljax import protocol
+from hrljax.cluster_run import Share
 from hrljax.compile import compile_diagram
 from hrljax.engine.advance import Recording
 from hrljax.engine.runner import Runner
@@ -25,10 +26,15 @@ __all__ = ["THESIS_TRAJECTORY_POINTS", "Results", "Stopped", "check_precision", 
 
 def make_runner(exp: Experiment, n_experiments: int, seed: int = 0, first_experiment: int = 0,
                 record: Optional[Recording] = None, experiment_ids=None, deterministic_evaluation: bool = False,
-                devices=None) -> Runner:
+                devices=None, share: Optional[Share] = None) -> Runner:
     """A runner for ``exp`` in its precision, recording what ``record`` asks for (nothing when ``None``);
     ``experiment_ids``, ``devices`` and ``deterministic_evaluation`` as :class:`~hrljax.Runner` and
-    :func:`~hrljax.compile_diagram` take them."""
+    :func:`~hrljax.compile_diagram` take them. With ``share`` (a :class:`~hrljax.cluster_run.Share`
+    of a run shared by several processes) the arguments describe the whole run and the runner
+    runs this process's lanes (on its ``devices``)."""
+    if share is not None:
+        n_experiments, first_experiment, experiment_ids, record = share.local(
+            n_experiments, first_experiment, experiment_ids, Recording() if record is None else record)
     compiled = compile_diagram(exp.diagram, exp.env, precision=exp.precision,
                                deterministic_evaluation=deterministic_evaluation)
     return Runner(compiled, n_experiments, seed=seed, first_experiment=first_experiment,
@@ -42,7 +48,7 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
                  resume: bool = False, campaign: Optional[str] = None,
                  on_epoch: Optional[Callable[[int], None]] = None,
                  transform_state: Optional[Callable] = None, sync_every: int = 5, experiment_ids=None,
-                 settings: Optional[dict] = None) -> Results:
+                 settings: Optional[dict] = None, share: Optional[Share] = None) -> Results:
     """Run ``exp`` for ``n_experiments`` experiments and return its evaluation curves.
 
     ``epochs``, ``learn_episodes``, ``eval_episodes`` default to the experiment's; ``runner``: a
@@ -52,10 +58,12 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
     :class:`~hrljax.Recording` for the runner built here (ignored with ``runner``); the
     trajectories are kept at ``trajectory_points`` (thesis: 0, 3, 12, 24); ``campaign`` defaults
     to ``"<algorithm>-<domain>"``; ``settings``: more settings a checkpoint records and checks (e.g.
-    hyper-parameter overrides). The other arguments are :func:`hrljax.protocol.run_protocol`'s.
+    hyper-parameter overrides); ``share``: this process's part of a run shared by several processes
+    (the other arguments then describe the whole run). The other arguments are
+    :func:`hrljax.protocol.run_protocol`'s.
     """
     if runner is None:
-        runner = make_runner(exp, n_experiments, seed, first_experiment, record, experiment_ids)
+        runner = make_runner(exp, n_experiments, seed, first_experiment, record, experiment_ids, share=share)
     return protocol.run_protocol(
         runner.compiled, runner=runner, n_experiments=n_experiments,
         epochs=exp.epochs if epochs is None else epochs,
@@ -66,4 +74,4 @@ def run_protocol(exp: Experiment, n_experiments: int = 100, epochs: Optional[int
         settings={"algorithm": exp.algorithm, "domain": exp.domain, "preset": exp.preset, **(settings or {})},
         experiment_ids=experiment_ids,
         description=f"{exp.algorithm}/{exp.domain}", on_epoch=on_epoch, transform_state=transform_state,
-        sync_every=sync_every)
+        sync_every=sync_every, share=share)
