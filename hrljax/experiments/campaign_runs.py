@@ -37,18 +37,20 @@ class RunnerCache:
         """Forget every runner (the next request builds and compiles it again)."""
         self._runners.clear()
 
-    def get(self, c: Campaign, exp, n_experiments: int, seed: int, learn_episodes: int, devices=None):
+    def get(self, c: Campaign, exp, n_experiments: int, seed: int, learn_episodes: int, devices=None, share=None):
         """The runner of campaign ``c`` (with its recording) on ``devices`` (as :class:`~hrljax.Runner`
-        takes them), built on the first request."""
+        takes them), built on the first request; with ``share`` (a :class:`~hrljax.cluster_run.Share`
+        of the ``n_experiments``), for this process's experiments."""
         from hrljax.experiments.protocol import make_runner
 
         record = recording_for(c, exp, n_experiments, learn_episodes)
         rec_key = None if record is None else (tuple(record.trajectory_experiments), record.trajectory_episodes,
                                                record.trajectory_every, record.trajectory_max_steps,
                                                tuple(sorted(record.fit_params)), record.max_fits)
-        key = (c.algorithm, c.domain, c.preset, c.precision, n_experiments, seed, rec_key, devices)
+        lanes = None if share is None else (share.first, share.count)
+        key = (c.algorithm, c.domain, c.preset, c.precision, n_experiments, seed, rec_key, devices, lanes)
         if key not in self._runners:
-            self._runners[key] = make_runner(exp, n_experiments, seed, 0, record, devices=devices)
+            self._runners[key] = make_runner(exp, n_experiments, seed, 0, record, devices=devices, share=share)
         return self._runners[key]
 
 
@@ -56,10 +58,11 @@ RUNNERS = RunnerCache()  # the process's runners: the default of run_campaign an
 
 
 def cached_runner(c: Campaign, exp, n_experiments: int, seed: int, learn_episodes: int,
-                  cache: Optional[RunnerCache] = None, devices=None):
+                  cache: Optional[RunnerCache] = None, devices=None, share=None):
     """A runner for campaign ``c`` (with its recording) on ``devices`` from ``cache`` (default
-    :data:`RUNNERS`), built and compiled once per cache (see :class:`RunnerCache`)."""
-    return (RUNNERS if cache is None else cache).get(c, exp, n_experiments, seed, learn_episodes, devices)
+    :data:`RUNNERS`), built and compiled once per cache (see :class:`RunnerCache`); ``share``: as
+    :meth:`RunnerCache.get`."""
+    return (RUNNERS if cache is None else cache).get(c, exp, n_experiments, seed, learn_episodes, devices, share)
 
 
 def _settings(c: Campaign, exp, args) -> dict:
@@ -92,33 +95,55 @@ def _summary_precision(target: str) -> Optional[str]:
 
 
 def run_campaign(c: Campaign, out: str, args, log=print, on_epoch=None,
-                 runners: Optional[RunnerCache] = None, devices=None, progress: Optional[bool] = None) -> dict:
+                 runners: Optional[RunnerCache] = None, devices=None, progress: Optional[bool] = None,
+                 shared: bool = False) -> dict:
     """Run (or, with ``args.resume``, skip / resume) campaign ``c``; returns a status dict.
 
     ``runners``: where its compiled runner is kept (default :data:`RUNNERS`, the process's);
     ``devices``: the devices its experiments are spread over (as :class:`~hrljax.Runner` takes
-    them); ``progress``: its progress bar (default: unless ``args.no_progress``)."""
+    them); ``progress``: its progress bar (default: unless ``args.no_progress``). ``shared``: the
+    campaign is shared by the processes of a multi-process run (every process calls this, for the
+    campaigns in the same order; each runs its experiments on its ``devices``, process 0 decides
+    what is kept, writes the checkpoints and the results, and logs)."""
+    from hrljax import cluster
     from hrljax.experiments.cli import save_results
     from hrljax.experiments.protocol import run_protocol
 
+    writes = not shared or cluster.process_id() == 0
     exp = get_experiment(c)
     settings = _settings(c, exp, args)
     target = os.path.join(out, c.name)
-    if args.resume and _finished(target, settings):
-        log(f"{c.name}: already complete, kept")
+    done = bool(args.resume and writes and _finished(target, settings))
+    if shared:
+        done = cluster.broadcast_json(done)
+    if done:
+        if writes:
+            log(f"{c.name}: already complete, kept")
         return {"name": c.name, "status": "kept"}
     ckpt = os.path.join(out, ".checkpoints", c.name)
-    runner = cached_runner(c, exp, args.experiments, args.seed, settings["learn_episodes"], runners, devices)
-    progress = not args.no_progress if progress is None else progress
+    share = None
+    if shared:
+        from hrljax.cluster_run import Share
+
+        share = Share(args.experiments, 0, None, recording_for(c, exp, args.experiments, settings["learn_episodes"]))
+    runner = cached_runner(c, exp, args.experiments, args.seed, settings["learn_episodes"], runners, devices, share)
+    progress = (not args.no_progress if progress is None else progress) and writes
     res = run_protocol(exp, args.experiments, args.epochs, args.seed, 0, progress=progress,
                        learn_episodes=args.learn_episodes, eval_episodes=args.eval_episodes, runner=runner,
                        checkpoint=ckpt, resume=args.resume, campaign=c.name, on_epoch=on_epoch,
-                       sync_every=getattr(args, "sync_every", 5))
+                       sync_every=getattr(args, "sync_every", 5), share=share)
+    n_devices = 1 if devices is None else (devices if isinstance(devices, int) else len(devices))
+    extra = {"devices": n_devices}
+    if shared:
+        from hrljax.experiments.cluster_arguments import cluster_total
+
+        extra = {"devices": cluster_total(n_devices), "processes": cluster.process_count()}
+    if not writes:
+        return {"name": c.name, "status": "ran", "wall_s": res.wall_s, "resumed_from": res.resumed_from}
     ns = argparse.Namespace(algorithm=c.algorithm, domain=c.domain, experiments=args.experiments,
                             first_experiment=0, epochs=args.epochs, seed=args.seed,
                             learn_episodes=args.learn_episodes, eval_episodes=args.eval_episodes)
-    save_results(res, exp, ns, target, {"devices": 1 if devices is None else
-                                        (devices if isinstance(devices, int) else len(devices))})
+    save_results(res, exp, ns, target, extra)
     shutil.rmtree(ckpt, ignore_errors=True)
     ok = ~np.asarray(res.diverged, bool)
     resumed = "" if res.resumed_from is None else f", resumed after point {res.resumed_from}"
@@ -127,9 +152,27 @@ def run_campaign(c: Campaign, out: str, args, log=print, on_epoch=None,
     return {"name": c.name, "status": "ran", "wall_s": res.wall_s, "resumed_from": res.resumed_from}
 
 
-def precheck_resume(selected: Sequence[Campaign], out: str, args) -> None:
+def precheck_resume(selected: Sequence[Campaign], out: str, args, shared: bool = False) -> None:
     """With ``--resume``: validate every selected campaign's finished output or checkpoint first,
-    so that a mismatch stops the run before anything is overwritten (raises CheckpointError)."""
+    so that a mismatch stops the run before anything is overwritten (raises CheckpointError).
+    ``shared``: every process of a multi-process run calls this; process 0 checks, all raise."""
+    from hrljax import cluster
+    from hrljax.checkpoint import CheckpointError
+
+    if not shared:
+        return _precheck(selected, out, args)
+    problem = None
+    if cluster.process_id() == 0:
+        try:
+            _precheck(selected, out, args)
+        except CheckpointError as err:
+            problem = str(err)
+    problem = cluster.broadcast_json(problem)
+    if problem is not None:
+        raise CheckpointError(problem)
+
+
+def _precheck(selected: Sequence[Campaign], out: str, args) -> None:
     from hrljax.checkpoint import CheckpointError, read_manifest
     from hrljax.experiments.protocol import check_precision, latest_checkpoint
 

@@ -32,6 +32,8 @@ from hrljax.grid import grid_lanes, parse_assignment, parse_grid, value_lanes
 from hrljax.hyper import check_hyper_values, set_hyper
 from hrljax.experiments.arguments import (OneLineParser, add_devices_argument, add_run_arguments, check_run_arguments,
                                           request_devices, run_devices, usage_error)
+from hrljax.experiments.cluster_arguments import (add_cluster_arguments, check_cluster_arguments, cluster_total,
+                                                  start_cluster)
 from hrljax.experiments.evosax_agents import check_evosax_algorithm, evosax_name
 from hrljax.experiments.result_dirs import (commit_results, finite_experiments, run_summary, staging, writable_parent,
                                             write_metrics)
@@ -99,6 +101,7 @@ def build_parser(prog: str = "ship_steering.py") -> argparse.ArgumentParser:
     add_compile_cache_argument(p)
     add_devices_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_cluster_arguments(p)
     return p
 
 
@@ -165,9 +168,15 @@ def stage_results(res, exp, args, target: str, extra: Optional[dict] = None) -> 
 def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -> int:
     args = build_parser(prog).parse_args(argv)
     _check(args, prog)
+    plan = check_cluster_arguments(args, prog)
     lanes = args.experiments * (len(args.grid[1]) if args.grid else 1)
-    request_devices(args, prog, lanes)  # first: before JAX starts
+    mine = lanes if plan is None else plan.lanes(lanes)  # the lanes this process runs
+    request_devices(args, prog, mine)  # first: before JAX starts
     enable_precision(args.precision)  # before any array is created
+    if plan is not None:  # the others never write; process 0 checks --out before they all meet, keeps nothing
+        if plan.process_id == 0 and writable_parent(args.out, prog):
+            shutil.rmtree(args.out, ignore_errors=True)
+        start_cluster(plan, args, prog)  # before any array is created
     if evosax_name(args.algorithm) is not None:  # importing evosax creates arrays: after the x64 switch
         problem = check_evosax_algorithm(args.algorithm)
         if problem is not None:
@@ -179,29 +188,47 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "ship_steering.py") -
         usage_error(prog, str(err).splitlines()[0])
     from hrljax.experiments.protocol import make_runner, run_protocol
 
-    devices = run_devices(args, prog, lanes)
+    devices = run_devices(args, prog, mine)
     lanes, ids, lane_values = args.experiments, None, {}
     if args.grid:
         name, _, grid_values = args.grid
         ids, per_lane = grid_lanes(grid_values, args.experiments, args.first_experiment)
         lanes, lane_values = len(ids), {name: per_lane}
-    values = {**{k: v for k, (_, v) in args.overrides.items()}, **lane_values}
     first = args.first_experiment if ids is None else 0  # a grid's lanes name their experiments
+    share = None
+    if plan is not None:
+        from hrljax.cluster_run import Share
+
+        share = Share(lanes, first, ids)
+        lane_values = {k: v[share.first:share.first + share.count] for k, v in lane_values.items()}
+    values = {**{k: v for k, (_, v) in args.overrides.items()}, **lane_values}
     runner = make_runner(exp, lanes, args.seed, first, experiment_ids=ids,
-                         deterministic_evaluation=args.deterministic_evaluation, devices=devices)
+                         deterministic_evaluation=args.deterministic_evaluation, devices=devices, share=share)
     try:
         check_hyper_values(runner.compiled, values)
     except ConfigError as err:
         usage_error(prog, f"--{'grid' if args.grid and args.grid[0] in str(err) else 'set'} {err}")
-    created = writable_parent(args.out, prog)
+    created = (plan is None or plan.process_id == 0) and writable_parent(args.out, prog)
     base = f"{args.algorithm}-{args.domain}"
     try:
         res = run_protocol(exp, lanes, args.epochs, args.seed, first,
-                           progress=not args.no_progress, learn_episodes=args.learn_episodes,
+                           progress=not args.no_progress and (plan is None or plan.process_id == 0),
+                           learn_episodes=args.learn_episodes,
                            eval_episodes=args.eval_episodes, runner=runner, experiment_ids=ids,
-                           transform_state=(lambda st: set_hyper(st, exp.diagram, values)) if values else None)
+                           transform_state=(lambda st: set_hyper(st, exp.diagram, values)) if values else None,
+                           share=share)
+        if plan is not None:
+            total_devices = cluster_total(devices)
+            if plan.process_id != 0:
+                what = "lanes" if ids is not None else "experiments"
+                a = share.first if ids is not None else first + share.first
+                print(f"process {plan.process_id} of {plan.num_processes}: ran {what} {a}..{a + share.count - 1} "
+                      f"on {devices} device(s); process 0 writes the results")
+                return 0
         overrides = {"overrides": {k: v for k, (_, v) in args.overrides.items()}} if args.overrides else {}
-        overrides["devices"] = devices
+        overrides["devices"] = devices if plan is None else total_devices
+        if plan is not None:
+            overrides["processes"] = plan.num_processes
         if args.deterministic_evaluation:
             overrides["deterministic_evaluation"] = True
         if args.grid is None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import tempfile
 import time
 from typing import List, Optional, Sequence
@@ -38,6 +39,7 @@ from hrljax.experiments.presets import DEFAULT_PRECISION, PRESETS
 from hrljax.experiments.report import build_report
 from hrljax.experiments.arguments import (OneLineParser, add_devices_argument, check_run_arguments, request_devices,
                                           run_devices, usage_error)
+from hrljax.experiments.cluster_arguments import add_cluster_arguments, check_cluster_arguments, start_cluster
 from hrljax.experiments.thesis_campaigns import Campaign, campaigns
 
 
@@ -74,6 +76,7 @@ def build_parser(prog: str = "reproduce_thesis.py") -> argparse.ArgumentParser:
                    help="keep finished campaigns and continue interrupted ones from their last sync point")
     p.add_argument("--report-only", action="store_true", help="only rebuild figures and REPORT.md from DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    add_cluster_arguments(p)
     return p
 
 
@@ -105,19 +108,36 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
         usage_error(prog, f"--sync-every must be >= 1, got {args.sync_every}")
     if args.side_by_side is not None and args.side_by_side < 1:
         usage_error(prog, f"--side-by-side must be >= 1, got {args.side_by_side}")
-    try:
-        os.makedirs(args.out, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".probe-", dir=args.out)  # unique: several runs may share DIR
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as err:
-        usage_error(prog, f"--out {args.out!r} cannot be written: {err.strerror or err}")
+    plan = check_cluster_arguments(args, prog)
+    if plan is not None and args.report_only:
+        usage_error(prog, "--report-only runs no campaign: run it as one process, without --coordinator")
+    if plan is not None and (args.side_by_side or 1) > 1:
+        usage_error(prog, f"--side-by-side {args.side_by_side} with --coordinator: the processes of a shared run "
+                    "take the campaigns one at a time, each on all its devices")
+    writes = plan is None or plan.process_id == 0  # the other processes of a shared run write nothing
+    created = writes and not os.path.exists(args.out)
+    if writes:
+        try:
+            os.makedirs(args.out, exist_ok=True)
+            fd, probe = tempfile.mkstemp(prefix=".probe-", dir=args.out)  # unique: several runs may share DIR
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as err:
+            usage_error(prog, f"--out {args.out!r} cannot be written: {err.strerror or err}")
     if not args.report_only:
-        request_devices(args, prog, args.experiments)  # before JAX starts
+        mine = args.experiments if plan is None else plan.lanes(args.experiments)  # the experiments it runs
+        request_devices(args, prog, mine)  # before JAX starts
         enable_precision(args.precision)  # before any array is created
         enable_compile_cache(not args.no_compile_cache)
-        n_devices = run_devices(args, prog, args.experiments)
-        at_once = min(n_devices, len(selected)) if args.side_by_side is None else args.side_by_side
+        try:
+            start_cluster(plan, args, prog)  # before any array is created
+        except SystemExit:
+            if created:
+                shutil.rmtree(args.out, ignore_errors=True)
+            raise
+        n_devices = run_devices(args, prog, mine)
+        at_once = 1 if plan is not None else min(n_devices, len(selected)) if args.side_by_side is None else \
+            args.side_by_side
         if at_once > n_devices:
             usage_error(prog, f"--side-by-side {at_once} is more than the {n_devices} device(s): each campaign needs "
                         "at least one")
@@ -128,7 +148,7 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
     if not args.report_only:
         if args.resume:
             try:
-                precheck_resume(selected, args.out, args)
+                precheck_resume(selected, args.out, args, shared=plan is not None)
             except CheckpointError as err:
                 usage_error(prog, str(err))
         import jax
@@ -141,12 +161,16 @@ def main(argv: Optional[Sequence[str]] = None, prog: str = "reproduce_thesis.py"
         def run(c, devices):
             return run_campaign(c, args.out, args, log=lambda m: print(m, flush=True),
                                 devices=devices if len(devices) > 1 or not alone else None,
-                                progress=(not args.no_progress) and alone)
+                                progress=(not args.no_progress) and alone, shared=plan is not None)
 
         try:
             run_side_by_side(selected, slots, run)
         except CheckpointError as err:
             usage_error(prog, str(err))
+    if not writes:
+        print(f"process {plan.process_id} of {plan.num_processes}: ran its experiments of {len(selected)} "
+              "campaign(s); process 0 writes the results and the report")
+        return 0
     notes = []
     if not args.report_only:
         notes.append(f"This invocation ran {len(selected)} campaign(s) in {time.perf_counter() - t0:.0f} s "
