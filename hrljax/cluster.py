@@ -151,13 +151,34 @@ def _differences(a: Any, b: Any, k: int) -> str:
     return f"process 0 {a!r}, process {k} {b!r}"
 
 
+def _admitted(hello: Any, joined: dict, num_processes: int, token: str, settings: Any, address: Address) -> int:
+    """The process id of ``hello``, a process's first message to process 0, if it may join the
+    run (``joined``: the ids so far); else a :class:`ClusterError` saying why not."""
+    k = hello.get("process_id") if isinstance(hello, dict) else None
+    if not isinstance(k, int) or "num_processes" not in hello:
+        raise ClusterError(f"something that is not an hrljax process connected to the coordinator {address}; "
+                           "choose another port")
+    if hello["num_processes"] != num_processes:
+        raise ClusterError(f"process {k} was started with --num-processes {hello['num_processes']}, process 0 with "
+                           f"{num_processes}")
+    if not 0 <= k < num_processes:
+        raise ClusterError(f"a process was started with --process-id {k}, not in 0..{num_processes - 1}")
+    if k in joined or (k == 0 and hello.get("token") != token):
+        raise ClusterError(f"two processes were started with --process-id {k}")
+    if json.loads(json.dumps(hello.get("settings"))) != json.loads(json.dumps(settings)):
+        differences = _differences(settings, hello.get("settings"), k)
+        raise ClusterError(f"process {k} runs other settings than process 0 ({differences}); start every process "
+                           "with the same arguments")
+    return k
+
+
 def _host(address: Address, num_processes: int, settings: Any, deadline: float, timeout: float) -> None:
     """Process 0's side of :func:`rendezvous`."""
     server = _listen(address.port)
     token = secrets.token_hex(8)
     sel = selectors.DefaultSelector()
     sel.register(server, selectors.EVENT_READ)
-    peers: dict = {}  # socket -> (_Line, process id or None)
+    peers: dict = {}  # socket -> its _Line
     own = None
     try:
         try:
@@ -197,24 +218,7 @@ def _host(address: Address, num_processes: int, settings: Any, deadline: float, 
                     continue
                 if hello is None:
                     continue
-                k = hello.get("process_id") if isinstance(hello, dict) else None
-                if not isinstance(k, int) or "num_processes" not in hello:
-                    raise ClusterError(f"something that is not an hrljax process connected to the coordinator "
-                                       f"{address}; choose another port")
-                if hello["num_processes"] != num_processes:
-                    raise ClusterError(f"process {k} was started with --num-processes {hello['num_processes']}, "
-                                       f"process 0 with {num_processes}")
-                if not 0 <= k < num_processes:
-                    raise ClusterError(f"a process was started with --process-id {k}, not in 0..{num_processes - 1}")
-                if k == 0 and hello.get("token") != token:
-                    raise ClusterError("two processes were started with --process-id 0")
-                if k in joined:
-                    raise ClusterError(f"two processes were started with --process-id {k}")
-                if json.loads(json.dumps(hello.get("settings"))) != json.loads(json.dumps(settings)):
-                    raise ClusterError(f"process {k} runs other settings than process 0 "
-                                       f"({_differences(settings, hello.get('settings'), k)}); start every process "
-                                       "with the same arguments")
-                joined[k] = conn
+                joined[_admitted(hello, joined, num_processes, token, settings, address)] = conn
         for conn in joined.values():
             conn.setblocking(True)
             _send(conn, {"go": True})

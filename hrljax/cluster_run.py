@@ -55,7 +55,8 @@ class Share:
         self.record = Recording() if record is None else record
         for i in self.record.trajectory_experiments:
             if not 0 <= i < n_experiments:
-                raise ValueError(f"Recording.trajectory_experiments: {i} is not a lane of this run (0..{n_experiments - 1})")
+                raise ValueError(f"Recording.trajectory_experiments: {i} is not a lane of this run "
+                                 f"(0..{n_experiments - 1})")
 
     # -- this process's lanes ------------------------------------------------------------------
     @property

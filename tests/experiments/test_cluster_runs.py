@@ -107,7 +107,8 @@ def test_a_killed_pair_resumes_to_the_uninterrupted_run(tmp_path, env, capsys):
     (["--process-id", "0", "--num-processes", "2", "--coordinator-timeout", "0"], "--coordinator-timeout must be"),
     (["--coordinator-only"], "--coordinator without --num-processes and --process-id"),
     (["--process-id", "1", "--no-coordinator"], "--process-id without --coordinator and --num-processes"),
-    (["--process-id", "0", "--num-processes", "2", "--coordinator", "nohost"], "--coordinator 'nohost' is not HOST:PORT"),
+    (["--process-id", "0", "--num-processes", "2", "--coordinator", "nohost"],
+     "--coordinator 'nohost' is not HOST:PORT"),
 ])
 def test_bad_combinations_exit_2_with_one_line_and_write_nothing(tmp_path, capsys, main, args, words):
     address = ["--coordinator", f"127.0.0.1:{free_port()}"]
