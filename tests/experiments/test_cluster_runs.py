@@ -17,9 +17,9 @@ from hrljax.experiments import cli, reproduce
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # the flat PGPE compiles fastest; 5 experiments: process 0 runs 3, process 1 runs 2 (and the recorded #4)
 SHIP = ["--algorithm", "pgpe", "--experiments", "5", "--epochs", "2", "--learn-episodes", "20", "--eval-episodes", "3",
-        "--no-progress", "--precision", "float32"]
+        "--no-progress", "--precision", "float32", "--devices", "1"]
 REPRO = ["--campaigns", "pgpe-small", "--experiments", "5", "--epochs", "4", "--sync-every", "1",
-         "--learn-episodes", "20", "--eval-episodes", "3", "--no-progress", "--precision", "float32"]
+         "--learn-episodes", "20", "--eval-episodes", "3", "--no-progress", "--precision", "float32", "--devices", "1"]
 
 
 def free_port() -> int:
@@ -57,13 +57,13 @@ def test_two_processes_write_what_one_writes(tmp_path, env):
     pair = start_pair("ship_steering.py", [two, elsewhere], SHIP, env)
     assert cli.main(["--out", str(one), *SHIP]) == 0  # meanwhile, the same run in this process
     outs = finish(pair)
-    assert "process 1 of 2: ran experiments 3..4; process 0 writes the results" in outs[1]
+    assert "process 1 of 2: ran experiments 3..4 on 1 device(s); process 0 writes the results" in outs[1]
     assert not elsewhere.exists()  # the other processes write nothing
     a, b = one / "pgpe-small", two / "pgpe-small"
     assert (a / "metrics.npz").read_bytes() == (b / "metrics.npz").read_bytes()
     assert sorted(p.name for p in b.iterdir()) == sorted(p.name for p in a.iterdir())
     sa, sb = json.loads((a / "summary.json").read_text()), json.loads((b / "summary.json").read_text())
-    assert sb.pop("processes") == 2
+    assert sb.pop("processes") == 2 and sb.pop("devices") == 2 and sa.pop("devices") == 1  # one per process
     for timing in ("wall_s", "compile_s", "lane_steps_per_s", "compile_cache"):
         sa.pop(timing), sb.pop(timing)
     assert sa == sb
@@ -146,9 +146,11 @@ def test_a_coordinator_or_process_that_does_not_come_exits_2_in_words(tmp_path, 
     assert jax.process_count() == 1  # JAX's distributed runtime was never started
 
 
-def test_report_only_is_a_single_process_job(tmp_path, capsys):
+@pytest.mark.parametrize("args, words", [(["--report-only"], "--report-only runs no campaign"),
+                                         (["--side-by-side", "2"], "--side-by-side 2 with --coordinator")])
+def test_what_a_shared_reproduction_cannot_do(tmp_path, capsys, args, words):
     with pytest.raises(SystemExit) as e:
-        reproduce.main(["--out", str(tmp_path / "never"), "--report-only", "--coordinator", "h:1", "--num-processes",
-                        "2", "--process-id", "0"])
-    assert e.value.code == 2 and "--report-only runs no campaign" in capsys.readouterr().err
+        reproduce.main(["--out", str(tmp_path / "never"), *args, "--coordinator", "h:1", "--num-processes", "2",
+                        "--process-id", "0"])
+    assert e.value.code == 2 and words in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
