@@ -327,6 +327,12 @@ def process_count() -> int:
 _MAX_BYTES = 2**31 - 1
 
 
+def _capacity(size: int) -> int:
+    """The buffer length carrying ``size`` bytes: a power of two, so that the exchanges of a run
+    reuse a few compiled programs instead of compiling one per size."""
+    return 1 << max(int(size) - 1, 0).bit_length()
+
+
 def _allgather_bytes(payload: bytes) -> List[bytes]:
     """Every process's ``payload``, in process order (carried as ``uint8``: no dtype is narrowed)."""
     if process_count() == 1:
@@ -336,7 +342,7 @@ def _allgather_bytes(payload: bytes) -> List[bytes]:
     if len(payload) > _MAX_BYTES:
         raise ValueError(f"cannot exchange {len(payload)} bytes at once between processes (at most {_MAX_BYTES})")
     sizes = np.asarray(multihost_utils.process_allgather(np.asarray([len(payload)], np.int32))).reshape(-1)
-    buf = np.zeros(max(int(sizes.max()), 1), np.uint8)
+    buf = np.zeros(_capacity(int(sizes.max())), np.uint8)
     buf[:len(payload)] = np.frombuffer(payload, np.uint8)
     parts = np.asarray(multihost_utils.process_allgather(buf))
     return [parts[i, :int(n)].tobytes() for i, n in enumerate(sizes)]
@@ -419,7 +425,7 @@ def _broadcast_bytes(payload: bytes) -> bytes:
     if len(payload) > _MAX_BYTES:
         raise ValueError(f"cannot send {len(payload)} bytes at once to the other processes (at most {_MAX_BYTES})")
     size = int(np.asarray(multihost_utils.broadcast_one_to_all(np.asarray([len(payload)], np.int32))).reshape(-1)[0])
-    buf = np.zeros(max(size, 1), np.uint8)
+    buf = np.zeros(_capacity(size), np.uint8)
     if process_id() == 0:
         buf[:size] = np.frombuffer(payload, np.uint8)
     return np.asarray(multihost_utils.broadcast_one_to_all(buf)).astype(np.uint8)[:size].tobytes()
