@@ -39,6 +39,8 @@ from typing import Any, List, NamedTuple, Optional
 
 import numpy as np
 
+from hrljax.precision import HOST_COUNT
+
 
 class ClusterError(RuntimeError):
     """The processes of a run could not start together: the message says why and what to check."""
@@ -341,7 +343,7 @@ def _allgather_bytes(payload: bytes) -> List[bytes]:
 
     if len(payload) > _MAX_BYTES:
         raise ValueError(f"cannot exchange {len(payload)} bytes at once between processes (at most {_MAX_BYTES})")
-    sizes = np.asarray(multihost_utils.process_allgather(np.asarray([len(payload)], np.int32))).reshape(-1)
+    sizes = np.asarray(multihost_utils.process_allgather(np.asarray([len(payload)], HOST_COUNT))).reshape(-1)
     buf = np.zeros(_capacity(int(sizes.max())), np.uint8)
     buf[:len(payload)] = np.frombuffer(payload, np.uint8)
     parts = np.asarray(multihost_utils.process_allgather(buf))
@@ -424,7 +426,7 @@ def _broadcast_bytes(payload: bytes) -> bytes:
 
     if len(payload) > _MAX_BYTES:
         raise ValueError(f"cannot send {len(payload)} bytes at once to the other processes (at most {_MAX_BYTES})")
-    size = int(np.asarray(multihost_utils.broadcast_one_to_all(np.asarray([len(payload)], np.int32))).reshape(-1)[0])
+    size = int(np.asarray(multihost_utils.broadcast_one_to_all(np.asarray([len(payload)], HOST_COUNT))).reshape(-1)[0])
     buf = np.zeros(_capacity(size), np.uint8)
     if process_id() == 0:
         buf[:size] = np.frombuffer(payload, np.uint8)

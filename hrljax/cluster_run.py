@@ -29,6 +29,7 @@ from hrljax.blocks.base import restore_data, strip_data
 from hrljax.checkpoint import CheckpointError
 from hrljax.engine.advance import Recording
 from hrljax.engine.lanes import experiment_ids_of
+from hrljax.precision import HOST_FLOAT
 
 
 class Share:
@@ -186,7 +187,7 @@ class Share:
         ``state`` ``None``, wall and compile seconds the slowest process's)."""
         rows = cluster.gather_rows({"J": res.J, "L": res.L, "diverged": np.asarray(res.diverged, bool),
                                     "steps": np.asarray(res.steps)})
-        times = cluster.gather({"wall": np.float64(res.wall_s), "compile": np.float64(res.compile_s)})
+        times = cluster.gather({"wall": HOST_FLOAT.type(res.wall_s), "compile": HOST_FLOAT.type(res.compile_s)})
         records = self._merge_records(cluster.gather_named(dict(res.records or {})), res)
         return res._replace(J=rows["J"], L=rows["L"], diverged=rows["diverged"], steps=rows["steps"],
                             lane_steps=int(rows["steps"].sum()), state=None, records=records,

@@ -58,6 +58,11 @@ FLOAT64 = Precision("float64", np.dtype(np.float64), np.dtype(np.float64), np.dt
 MIXED = Precision("mixed", np.dtype(np.float32), np.dtype(np.float64), np.dtype(np.int32))
 
 PRECISIONS = {p.name: p for p in (FLOAT32, FLOAT64, MIXED)}
+
+# Host-side numbers exchanged between the processes of a run (hrljax.cluster), whatever the policy:
+HOST_COUNT = np.dtype(np.int32)  # byte counts (JAX keeps 32 bits without x64)
+HOST_INT = np.dtype(np.int64)  # counters of experiments, devices, steps
+HOST_FLOAT = np.dtype(np.float64)  # seconds
 PrecisionLike = Union[None, str, Precision]
 
 

@@ -84,11 +84,10 @@ def run_settings(args) -> dict:
 
 def cluster_total(count: int) -> int:
     """The sum of every process's ``count`` (e.g. of devices; a collective call)."""
-    import numpy as np
-
     from hrljax import cluster
+    from hrljax.precision import HOST_INT
 
-    return int(sum(int(part["n"]) for part in cluster.gather({"n": np.int64(count)})))
+    return int(sum(int(part["n"]) for part in cluster.gather({"n": HOST_INT.type(count)})))
 
 
 def start_cluster(plan: Optional[ClusterPlan], args, prog: str) -> None:
