@@ -102,7 +102,7 @@ class Runner:
                                   record._replace(trajectory_experiments=recorded_in(b, record.trajectory_experiments)),
                                   ids[b], devices=(d,)) for b, d in zip(self.blocks, self.devices)]
         self._init = jax.jit(lambda keys: real_lanes(jax.vmap(compiled.init)(pad_lanes(keys)), keys.shape[0]))
-        options = compile_options()
+        options = compile_options(None if self.device is None else self.device.platform)
         self._learn = jax.jit(make_run(compiled, learn=True, record=record), compiler_options=options)
         self._evaluate = jax.jit(make_run(compiled, learn=False, record=record), compiler_options=options)
         self.compile_s = 0.0
@@ -194,6 +194,20 @@ def _spec(x, shape=None, device=None) -> jax.ShapeDtypeStruct:
                                 sharding=sharding)
 
 
+def _distinct(tree):
+    """``tree`` with every array leaf its own buffer (a repeated one copied): a donated argument
+    may not hold the same buffer twice."""
+    seen = set()
+
+    def own(x):
+        if id(x) in seen:
+            return jnp.array(x, copy=True)
+        seen.add(id(x))
+        return x
+
+    return jax.tree_util.tree_map(own, tree)
+
+
 class ScheduleRunner:
     """Runs a :class:`~hrljax.engine.plan.Plan` for ``n_experiments`` experiments, each lane at its own pace.
 
@@ -206,6 +220,10 @@ class ScheduleRunner:
     the seconds the run waited for a compiler. ``on_progress(min_segment)`` (if set) is called
     after every program call with the slowest lane's segment. With ``device``, every program runs
     there (the carry is committed to it).
+
+    A carry is *consumed* by the call it is given to (its buffers are donated to the result, so
+    a flat agent's dataset is not copied at every call): use the returned carry, and do not read
+    the state given to :meth:`start` once the carry has run.
     """
 
     def __init__(self, compiled: CompiledDiagram, plan: Plan, n_experiments: int,
@@ -220,20 +238,23 @@ class ScheduleRunner:
         sizes = {max(int(s), MIN_LANES) for s in shrink_sizes if int(s) > 0}
         self.sizes = tuple(sorted((s for s in sizes if s < n_experiments), reverse=True))
         self.grace_cycles = int(grace_cycles)
+        # the carry is donated: its buffers (a flat agent's dataset is ~2 GB per 100 experiments)
+        # become the result's instead of being copied at every call
         self._advance = jax.jit(within(compiled.precision, make_advance(compiled, plan, record)),
-                                compiler_options=compile_options())
+                                compiler_options=compile_options(None if device is None else device.platform),
+                                donate_argnums=0)
         self._programs: dict = {}
         self._pending: dict = {}  # batch size -> Future of its compiled program
         self._gather = jax.jit(lambda tree, idx: jax.tree_util.tree_map(lambda x: x[idx], tree))
         self._scatter = jax.jit(lambda full, part, idx: jax.tree_util.tree_map(
-            lambda f, p: f.at[idx].set(p, mode="drop"), full, part))
+            lambda f, p: f.at[idx].set(p, mode="drop"), full, part), donate_argnums=0)
         self.compile_s = 0.0
         self.on_progress: Optional[Callable[[int], None]] = None
 
     # -- carry -------------------------------------------------------------------------------
     def start(self, state: LaneState, segment: int = 0) -> Carry:
         """The carry for lane states ``state`` about to start ``segment`` (a sync point)."""
-        return start_carry(self.compiled, self.plan, self.record, put(state, self.device), segment)
+        return _distinct(start_carry(self.compiled, self.plan, self.record, put(state, self.device), segment))
 
     # -- running -------------------------------------------------------------------------------
     def _count(self, v) -> jax.Array:
