@@ -18,7 +18,8 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
 ``--scaling 1,100,1000,10000`` adds a scaling table: ``graph-learn`` on the per-lane schedule
 (one protocol epoch: evaluation, learning run, evaluation) at each number of experiments, each
 point in a fresh subprocess so that its peak memory (``peak_rss_mb``) is its own, on
-``min(--devices, experiments)`` devices.
+``min(--devices, experiments)`` devices; the rate is the second run's (its programs compiled),
+``compile_s`` and ``first_run_s`` the first's.
 
 Every case is compiled first (compile time measured separately). Then the cases are run in
 *rounds*: each round runs every case once, from freshly initialised experiments with the
@@ -112,12 +113,16 @@ def scaling_point(n_experiments: int, devices: int) -> dict:
     runner = Runner(compiled, n_experiments, devices=devices)
     learn, evaluate = SCALING_EPISODES
     t0 = time.perf_counter()
+    first = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn,
+                         eval_episodes=evaluate, runner=runner, progress=False)
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()  # the same run again, its programs compiled: the rate
     res = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn, eval_episodes=evaluate,
                        runner=runner, progress=False)
-    wall = time.perf_counter() - t0
-    run_s = wall - res.compile_s
+    run_s = time.perf_counter() - t0
     return {"experiments": n_experiments, "devices": devices, "lane_steps": res.lane_steps,
-            "lane_steps_per_s": res.lane_steps / run_s, "run_s": run_s, "compile_s": res.compile_s,
+            "lane_steps_per_s": res.lane_steps / run_s, "run_s": run_s, "compile_s": first.compile_s,
+            "first_run_s": first_s,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 

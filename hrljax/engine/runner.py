@@ -16,9 +16,11 @@ lanes finish:
   lanes into a smaller batch (sizes ``SHRINK_SIZES``, each compiled once) and carries on, so a long
   tail of one slow experiment costs a small batch's cycle, not a hundred-lane one.
 
-A smaller batch is only compiled for a tail that has already lasted ``grace_cycles`` cycles at
-the current size (so short tails never pay a compilation). Every decision depends on the lanes'
-state only, never on wall time: the same settings give the same numbers, and a run resumed from a
+A tail moves into a smaller batch once it has lasted ``grace_cycles`` cycles at the current size
+(so short tails never wait for a compilation), or only ``READY_GRACE_CYCLES`` when the smaller
+batch's program is already compiled (the background compilation of :meth:`ScheduleRunner.compile`
+has finished): then a move costs a gather and a scatter, not a compilation. Where a lane runs
+never changes its numbers: the same settings give the same numbers, and a run resumed from a
 sync point repeats the uninterrupted one exactly. Experiment values do not depend on the other
 lanes nor on the batch size: a batch of one runs as two lanes (:data:`hrljax.engine.lanes.MIN_LANES`).
 """
@@ -44,6 +46,7 @@ from hrljax.precision import within
 
 SHRINK_SIZES = (16, 2)
 GRACE_CYCLES = 100_000
+READY_GRACE_CYCLES = 2_000
 
 
 def _check_record(compiled: CompiledDiagram, record: Recording, n_experiments: int) -> None:
@@ -137,13 +140,15 @@ class Runner:
     def learn(self, state: LaneState, n_episodes: int):
         """``(state, RunMetrics)`` after ``n_episodes`` learning episodes per experiment."""
         if self.groups:
-            return self._join_runs([g.learn(p, n_episodes) for g, p in zip(self.groups, self._split(state))])
+            return self._join_runs(in_parallel([lambda g=g, p=p: jax.block_until_ready(g.learn(p, n_episodes))
+                                                for g, p in zip(self.groups, self._split(state))]))
         return self._learn(put(state, self.device), self._count(n_episodes))
 
     def evaluate(self, state: LaneState, n_episodes: int):
         """``(state, RunMetrics)`` after ``n_episodes`` evaluation episodes per experiment."""
         if self.groups:
-            return self._join_runs([g.evaluate(p, n_episodes) for g, p in zip(self.groups, self._split(state))])
+            return self._join_runs(in_parallel([lambda g=g, p=p: jax.block_until_ready(g.evaluate(p, n_episodes))
+                                                for g, p in zip(self.groups, self._split(state))]))
         return self._evaluate(put(state, self.device), self._count(n_episodes))
 
     def _split(self, state: LaneState) -> list:
@@ -312,13 +317,19 @@ class ScheduleRunner:
         carry = self._call(carry, stop, smaller, NEVER)
         if self._n_active(carry, stop) == 0:
             return carry
-        carry = self._call(carry, stop, 0, self.grace_cycles)  # a short tail is not worth a compilation
+        carry = self._call(carry, stop, 0, self._grace(smaller))  # a short tail is not worth a compilation
         if self._n_active(carry, stop) == 0:
             return carry
         active = np.flatnonzero(np.asarray(carry.lanes.segment) < stop)
         if len(active) > smaller:  # more than fit (only when grace_cycles is 0)
             return self._call(carry, stop, 0, NEVER)
         return self._run_tail(carry, stop, level, active, smaller)
+
+    def _grace(self, size: int) -> int:
+        """Cycles a tail runs at the current size before moving into a batch of ``size`` lanes."""
+        pending = self._pending.get(size)
+        ready = size in self._programs or (pending is not None and pending.done())
+        return min(self.grace_cycles, READY_GRACE_CYCLES) if ready else self.grace_cycles
 
     def _run_tail(self, carry: Carry, stop: int, level: int, active, smaller: int) -> Carry:
         """Run the ``active`` lanes in a batch of ``smaller`` lanes, then put them back."""
