@@ -80,17 +80,20 @@ def put(tree, device):
 
 
 def split_lanes(tree, blocks: Sequence[slice], devices: Sequence):
-    """The lane blocks of ``tree``, block ``k`` committed to ``devices[k]``."""
-    return [jax.device_put(jax.tree_util.tree_map(lambda x, b=b: x[b], tree), d) for b, d in zip(blocks, devices)]
+    """The lane blocks of ``tree``, block ``k`` committed to ``devices[k]`` (cut on the host: one
+    transfer per block, not one device program per leaf)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    host = [np.asarray(x) for x in leaves]
+    return [jax.tree_util.tree_unflatten(treedef, jax.device_put([h[b] for h in host], d))
+            for b, d in zip(blocks, devices)]
 
 
 def join_lanes(parts):
     """The lane blocks ``parts`` (on any devices) as one tree of lanes on the default device."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.concatenate([_host(x) for x in xs])), *parts)
-
-
-def _host(x) -> np.ndarray:
-    return np.asarray(x)
+    flat = [jax.tree_util.tree_flatten(p) for p in parts]
+    treedef = flat[0][1]
+    joined = [np.concatenate([np.asarray(x) for x in xs]) for xs in zip(*(leaves for leaves, _ in flat))]
+    return jax.tree_util.tree_unflatten(treedef, jax.device_put(joined))
 
 
 def recorded_in(block: slice, experiments: Sequence[int]) -> tuple:
@@ -98,14 +101,24 @@ def recorded_in(block: slice, experiments: Sequence[int]) -> tuple:
     return tuple(i - block.start for i in experiments if block.start <= i < block.stop)
 
 
+_POOLS: dict = {}
+"""``{workers: ThreadPoolExecutor}``: kept, a run calls :func:`in_parallel` at every sync point."""
+_POOLS_LOCK = threading.Lock()
+
+
 def in_parallel(fns: Sequence[Callable]) -> list:
     """Call every function of ``fns`` in its own thread; their results in order (the first
     exception is raised). JAX releases the interpreter while a device computes or compiles."""
     if len(fns) == 1:
         return [fns[0]()]
-    with ThreadPoolExecutor(max_workers=len(fns), thread_name_prefix="hrljax-device") as pool:
-        futures = [pool.submit(f) for f in fns]
-        return [f.result() for f in futures]
+    if threading.current_thread().name.startswith("hrljax-device"):  # nested: its own threads, never a deadlock
+        with ThreadPoolExecutor(max_workers=len(fns), thread_name_prefix="hrljax-nested") as pool:
+            return [f.result() for f in [pool.submit(f) for f in fns]]
+    with _POOLS_LOCK:
+        if len(fns) not in _POOLS:
+            _POOLS[len(fns)] = ThreadPoolExecutor(max_workers=len(fns), thread_name_prefix="hrljax-device")
+        pool = _POOLS[len(fns)]
+    return [f.result() for f in [pool.submit(f) for f in fns]]
 
 
 class Progress:

@@ -39,7 +39,7 @@ from hrljax.blocks.base import strip_data
 from hrljax.compile import CompiledDiagram, LaneState
 from hrljax.engine.advance import NEVER, Carry, Recording, make_advance, make_run, start_carry
 from hrljax.engine.devices import (DeviceSpec, Progress, in_parallel, join_lanes, lane_blocks, put, recorded_in,
-                                   resolve_devices)
+                                   resolve_devices, split_lanes)
 from hrljax.engine.lanes import MIN_LANES, experiment_ids_of, experiment_keys, pad_lanes, real_lanes
 from hrljax.engine.plan import Plan
 from hrljax.precision import within
@@ -153,8 +153,7 @@ class Runner:
 
     def _split(self, state: LaneState) -> list:
         """``state``'s lane blocks, each on its group's device."""
-        return [jax.device_put(jax.tree_util.tree_map(lambda x, b=b: x[b], state), g.device)
-                for b, g in zip(self.blocks, self.groups)]
+        return split_lanes(state, self.blocks, [g.device for g in self.groups])
 
     def _join_runs(self, runs) -> tuple:
         """The groups' ``(state, RunMetrics)`` (dispatched side by side) as one run's."""
