@@ -158,6 +158,8 @@ def run_protocol(compiled: CompiledDiagram, *, n_experiments: int, epochs: int, 
     if checkpoint is not None and resume:
         state, tally, resumed_from = resume_from(checkpoint, campaign, settings, fresh, tally)
     sched = runner.schedule(plan)
+    state = sched.placed(state)  # cut into the devices' blocks once; the whole tree is let go
+    del fresh
     compile_before, wall_before = sched.compile_s, float(tally["wall_s"])
     done_point = -1 if resumed_from is None else resumed_from
     bar = _attach_bar(sched, epochs, progress, description or campaign, done_point)

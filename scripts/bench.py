@@ -113,15 +113,15 @@ def scaling_point(n_experiments: int, devices: int) -> dict:
     runner = Runner(compiled, n_experiments, devices=devices)
     learn, evaluate = SCALING_EPISODES
     t0 = time.perf_counter()
-    first = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn,
-                         eval_episodes=evaluate, runner=runner, progress=False)
+    first_compile_s = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn,
+                                   eval_episodes=evaluate, runner=runner, progress=False).compile_s
     first_s = time.perf_counter() - t0
     t0 = time.perf_counter()  # the same run again, its programs compiled: the rate
     res = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn, eval_episodes=evaluate,
                        runner=runner, progress=False)
     run_s = time.perf_counter() - t0
     return {"experiments": n_experiments, "devices": devices, "lane_steps": res.lane_steps,
-            "lane_steps_per_s": res.lane_steps / run_s, "run_s": run_s, "compile_s": first.compile_s,
+            "lane_steps_per_s": res.lane_steps / run_s, "run_s": run_s, "compile_s": first_compile_s,
             "first_run_s": first_s,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 

@@ -79,21 +79,71 @@ def put(tree, device):
     return tree if device is None else jax.device_put(tree, device)
 
 
+LANES = "lanes"
+"""The mesh axis of a tree of lanes joined from equal blocks on several devices."""
+
+
 def split_lanes(tree, blocks: Sequence[slice], devices: Sequence):
-    """The lane blocks of ``tree``, block ``k`` committed to ``devices[k]`` (cut on the host: one
+    """The lane blocks of ``tree``, block ``k`` committed to ``devices[k]``: the blocks themselves
+    when ``tree`` was joined from them (:func:`join_lanes`, no copy), else cut on the host (one
     transfer per block, not one device program per leaf)."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
+    blocked = [_blocks_of(x, blocks, devices) for x in leaves]
+    if all(b is not None for b in blocked):
+        return [jax.tree_util.tree_unflatten(treedef, [b[k] for b in blocked]) for k in range(len(blocks))]
     host = [np.asarray(x) for x in leaves]
     return [jax.tree_util.tree_unflatten(treedef, jax.device_put([h[b] for h in host], d))
             for b, d in zip(blocks, devices)]
 
 
+def _blocks_of(x, blocks: Sequence[slice], devices: Sequence) -> Optional[list]:
+    """``x``'s per-device pieces if it is laid out as ``blocks`` on ``devices``, else ``None``."""
+    if not isinstance(x, jax.Array) or x.ndim == 0 or len(x.addressable_shards) != len(devices):
+        return None
+    pieces = {s.device: s for s in x.addressable_shards}
+    out = []
+    for b, d in zip(blocks, devices):
+        shard = pieces.get(d)
+        if shard is None or shard.index[0] != b:
+            return None
+        out.append(shard.data)
+    return out
+
+
 def join_lanes(parts):
-    """The lane blocks ``parts`` (on any devices) as one tree of lanes on the default device."""
+    """The lane blocks ``parts`` as one tree of lanes: laid out over the blocks' devices without
+    a copy when the blocks are equal and each on its own device (:func:`split_lanes` takes them
+    back as they are), else gathered on the host onto the default device."""
     flat = [jax.tree_util.tree_flatten(p) for p in parts]
     treedef = flat[0][1]
-    joined = [np.concatenate([np.asarray(x) for x in xs]) for xs in zip(*(leaves for leaves, _ in flat))]
-    return jax.tree_util.tree_unflatten(treedef, jax.device_put(joined))
+    columns = list(zip(*(leaves for leaves, _ in flat)))
+    sharding = _lane_sharding(columns)
+    if sharding is not None:
+        joined = [jax.make_array_from_single_device_arrays((sum(x.shape[0] for x in xs),) + xs[0].shape[1:],
+                                                           sharding, list(xs)) for xs in columns]
+    else:
+        joined = jax.device_put([np.concatenate([np.asarray(x) for x in xs]) for xs in columns])
+    return jax.tree_util.tree_unflatten(treedef, joined)
+
+
+def _lane_sharding(columns) -> Optional["jax.sharding.NamedSharding"]:
+    """The sharding of lanes split evenly over the parts' devices, or ``None`` if the parts are not
+    equal blocks of single-device arrays on distinct devices (or there is only one part)."""
+    if len(columns) == 0 or len(columns[0]) < 2:
+        return None
+    devices = []
+    for x in columns[0]:
+        if not isinstance(x, jax.Array) or len(x.devices()) != 1:
+            return None
+        devices.append(next(iter(x.devices())))
+    if len(set(devices)) != len(devices):
+        return None
+    for xs in columns:
+        if any(not isinstance(x, jax.Array) or x.ndim == 0 or x.shape[0] != xs[0].shape[0] or x.devices() != {d}
+               for x, d in zip(xs, devices)):
+            return None
+    mesh = jax.sharding.Mesh(np.array(devices), (LANES,))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(LANES))
 
 
 def recorded_in(block: slice, experiments: Sequence[int]) -> tuple:

@@ -362,6 +362,11 @@ class ScheduleRunner:
         """The lane states of ``carry``, as :meth:`start` takes them back."""
         return carry.lanes.state
 
+    def placed(self, state: LaneState):
+        """``state`` on this schedule's device, as :meth:`start` takes it (so that the caller
+        can let the original go before the run)."""
+        return put(state, self.device)
+
     def stripped(self, state) -> LaneState:
         """``state`` (from :meth:`state_of`) without its dataset buffers, as one tree."""
         return strip_data(state)
@@ -413,6 +418,9 @@ class DeviceSchedules:
 
     def state_of(self, carry: list) -> list:
         return [s.state_of(c) for s, c in zip(self.schedules, carry)]
+
+    def placed(self, state) -> list:
+        return state if isinstance(state, list) else self.runner._split(state)
 
     def stripped(self, state) -> LaneState:
         return join_lanes([strip_data(p) for p in state]) if isinstance(state, list) else strip_data(state)
