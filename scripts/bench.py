@@ -18,8 +18,10 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
 ``--scaling 1,100,1000,10000`` adds a scaling table: ``graph-learn`` on the per-lane schedule
 (one protocol epoch: evaluation, learning run, evaluation) at each number of experiments, each
 point in a fresh subprocess so that its peak memory (``peak_rss_mb``) is its own, on
-``min(--devices, experiments)`` devices; the rate is the second run's (its programs compiled),
-``compile_s`` and ``first_run_s`` the first's.
+``min(--devices, experiments)`` devices; the rate is the best of the three runs after the first
+(their programs compiled; ``mean_lane_steps_per_s`` their mean), ``compile_s`` and
+``first_run_s`` the first's. Big batches are noisy on a VM: memory a process frees and takes
+again may have to be faulted in again (measured here: 1.7 s per GB the first time, 0.16 s after).
 
 Every case is compiled first (compile time measured separately). Then the cases are run in
 *rounds*: each round runs every case once, from freshly initialised experiments with the
@@ -62,6 +64,7 @@ PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed", "pgpe-l
 ALGORITHM = {"reps-eval": "reps", "reps-learn": "reps", "pgpe-learn": "pgpe"}  # others: h-pgpe
 DEVICES = {"graph-learn-2dev": 2}  # others: one device
 SCALING_EPISODES = (20, 5)  # learning, evaluation episodes of the scaling table's epoch
+SCALING_RUNS = 3  # timed runs of each scaling point after the first (which compiles)
 
 
 def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int, precision: str = "float32",
@@ -116,12 +119,16 @@ def scaling_point(n_experiments: int, devices: int) -> dict:
     first_compile_s = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn,
                                    eval_episodes=evaluate, runner=runner, progress=False).compile_s
     first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()  # the same run again, its programs compiled: the rate
-    res = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn, eval_episodes=evaluate,
-                       runner=runner, progress=False)
-    run_s = time.perf_counter() - t0
-    return {"experiments": n_experiments, "devices": devices, "lane_steps": res.lane_steps,
-            "lane_steps_per_s": res.lane_steps / run_s, "run_s": run_s, "compile_s": first_compile_s,
+    runs = []  # the same run again, its programs compiled: the rate (the best of SCALING_RUNS)
+    for _ in range(SCALING_RUNS):
+        t0 = time.perf_counter()
+        lane_steps = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn,
+                                  eval_episodes=evaluate, runner=runner, progress=False).lane_steps
+        runs.append(time.perf_counter() - t0)
+    run_s = min(runs)
+    return {"experiments": n_experiments, "devices": devices, "lane_steps": lane_steps,
+            "lane_steps_per_s": lane_steps / run_s, "mean_lane_steps_per_s": lane_steps / float(np.mean(runs)),
+            "run_s": run_s, "runs_s": runs, "compile_s": first_compile_s,
             "first_run_s": first_s,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
@@ -138,7 +145,8 @@ def scaling_table(points, devices: int) -> list:
                              check=True, capture_output=True, text=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         table.append(row)
-        print(f"scaling {n:>6d} experiments on {d} device(s): {row['lane_steps_per_s']:>12,.0f} lane-steps/s   "
+        print(f"scaling {n:>6d} experiments on {d} device(s): {row['lane_steps_per_s']:>12,.0f} lane-steps/s "
+              f"(best; mean {row['mean_lane_steps_per_s']:>12,.0f})   "
               f"peak RSS {row['peak_rss_mb']:7.0f} MB   compile {row['compile_s']:5.1f} s", flush=True)
     return table
 

@@ -23,3 +23,9 @@ def test_compact_block_gives_the_dense_numbers(monkeypatch):
     assert len(dense) == len(compact)
     for a, b in zip(dense, compact):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_compact_block_grows_with_the_batch():
+    assert speed.compact_lanes(256) == speed.compact_lanes(1024) == speed.COMPACT_LANES
+    assert speed.compact_lanes(5000) == 256  # ~50 lanes end an episode per cycle there: a block holds them
+    assert speed.compact_lanes(10000) == 512

@@ -58,6 +58,16 @@ out = {
     "lock_step": same(one.learn(state, 3), two.learn(state, 3)),
     "J_moved": bool(np.any(a.J[:, -1] != a.J[:, 0])),
 }
+from hrljax.engine.devices import join_lanes, lane_blocks, split_lanes
+tree = {"a": np.arange(8.0).reshape(4, 2), "b": np.arange(4)}
+parts = split_lanes(tree, lane_blocks(4, 2), two.devices)
+joined = join_lanes(parts)  # equal blocks: laid out over both devices, no copy either way
+back = split_lanes(joined, lane_blocks(4, 2), two.devices)
+ptr = lambda t: [x.unsafe_buffer_pointer() for x in jax.tree_util.tree_leaves(t)]
+out["equal_blocks_no_copy"] = (same(joined, tree) and len(joined["a"].devices()) == 2
+                               and all(ptr(p) == ptr(q) for p, q in zip(parts, back)))
+odd = {"a": np.arange(10.0).reshape(5, 2)}
+out["unequal_blocks_on_one_device"] = same(join_lanes(split_lanes(odd, lane_blocks(5, 2), two.devices)), odd)
 print(json.dumps(out))
 """
 
@@ -69,7 +79,8 @@ def test_two_devices_give_the_numbers_of_one_bit_for_bit():
     assert out["devices"] == ["TFRT_CPU_0", "TFRT_CPU_1"] or len(out["devices"]) == 2
     assert out["blocks"] == [[0, 3], [3, 5]]
     assert out["J_moved"] and out["recorded_something"]
-    for key in ("protocol", "records", "resumed_on_one", "init", "lock_step"):
+    for key in ("protocol", "records", "resumed_on_one", "init", "lock_step", "equal_blocks_no_copy",
+                "unequal_blocks_on_one_device"):
         assert out[key], key
 
 

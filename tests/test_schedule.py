@@ -8,6 +8,7 @@ from hrljax.checkpoint import read_manifest
 from hrljax.experiments import experiment
 from hrljax.experiments.protocol import make_runner, run_protocol
 from hrljax.run import Recording
+from hrljax.engine.runner import READY_GRACE_CYCLES, shrink_ladder
 from hrljax.schedule import Plan, ScheduleRunner, sync_points
 
 N, EPOCHS, LEARN, EVAL = 4, 3, 20, 5
@@ -133,3 +134,15 @@ def test_plan_is_checked(setup):
         ScheduleRunner(runner.compiled, Plan(2, 0, 5), N)
     with pytest.raises(ValueError, match="grace_cycles"):
         ScheduleRunner(runner.compiled, Plan(2, 10, 1), N, grace_cycles=-1)
+
+
+def test_big_batches_shrink_by_quarters_and_wait_fewer_cycles(setup):
+    assert shrink_ladder(100) == (16, 2)  # the default sizes
+    assert shrink_ladder(5000) == (1250, 312, 78, 16, 2)  # no batch runs long with under a quarter active
+    assert shrink_ladder(10) == (2,) and shrink_ladder(5000, (2,)) == (2,)  # sizes given: exactly those
+    _, runner = setup
+    sched = ScheduleRunner(runner.compiled, Plan(1, 2, 1), N, RECORD)
+    sched._programs[16] = None  # as if compiled
+    assert sched._grace(16, 100) == READY_GRACE_CYCLES
+    assert sched._grace(16, 5000) == READY_GRACE_CYCLES * 100 // 5000  # the same lane-cycles
+    assert sched._grace(2, 5000) == sched.grace_cycles * 100 // 5000  # not compiled: the long grace, scaled

@@ -13,11 +13,11 @@ lanes finish:
   (:mod:`hrljax.engine.plan`) with its own segment counter;
 * a call runs every lane up to a *sync point* (a segment boundary; checkpoints and the progress
   bar live there), and returns early when few lanes are still active; the runner then moves those
-  lanes into a smaller batch (sizes ``SHRINK_SIZES``, each compiled once) and carries on, so a long
-  tail of one slow experiment costs a small batch's cycle, not a hundred-lane one.
+  lanes into a smaller batch (sizes :func:`shrink_ladder`, each compiled once) and carries on, so a
+  long tail of one slow experiment costs a small batch's cycle, not a hundred-lane one.
 
 A tail moves into a smaller batch once it has lasted ``grace_cycles`` cycles at the current size
-(so short tails never wait for a compilation), or only ``READY_GRACE_CYCLES`` when the smaller
+(so short tails never wait for a compilation; fewer cycles in a batch bigger than ``GRACE_LANES``), or only ``READY_GRACE_CYCLES`` when the smaller
 batch's program is already compiled (the background compilation of :meth:`ScheduleRunner.compile`
 has finished): then a move costs a gather and a scatter, not a compilation. Where a lane runs
 never changes its numbers: the same settings give the same numbers, and a run resumed from a
@@ -45,8 +45,10 @@ from hrljax.engine.plan import Plan
 from hrljax.precision import within
 
 SHRINK_SIZES = (16, 2)
+SHRINK_RATIO = 4
 GRACE_CYCLES = 100_000
 READY_GRACE_CYCLES = 2_000
+GRACE_LANES = 100  # the grace counts cycles of this many lanes; a bigger batch waits the same lane-cycles
 
 
 def _check_record(compiled: CompiledDiagram, record: Recording, n_experiments: int) -> None:
@@ -173,10 +175,10 @@ class Runner:
             return jnp.asarray(host[0])
         return jnp.asarray(np.stack([np.take(host[k], j, axis=axis) for k, j in where], axis=axis))
 
-    def schedule(self, plan: Plan, shrink_sizes: Sequence[int] = SHRINK_SIZES) -> "ScheduleRunner":
+    def schedule(self, plan: Plan, shrink_sizes: Optional[Sequence[int]] = None) -> "ScheduleRunner":
         """The :class:`ScheduleRunner` of ``plan`` for these experiments (built once, kept in
         :attr:`schedules`)."""
-        key = (plan, tuple(shrink_sizes))
+        key = (plan, None if shrink_sizes is None else tuple(shrink_sizes))
         if key not in self.schedules:
             if self.groups:
                 self.schedules[key] = DeviceSchedules(self, [g.schedule(plan, shrink_sizes) for g in self.groups])
@@ -189,6 +191,22 @@ class Runner:
         if int(n) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n}")
         return jnp.asarray(n, self.compiled.precision.index)
+
+
+def shrink_ladder(n_experiments: int, sizes: Optional[Sequence[int]] = None) -> tuple:
+    """The smaller batches a batch of ``n_experiments`` lanes moves its active lanes into, largest
+    first: ``sizes``, or by default :data:`SHRINK_SIZES` and, in a big batch, every
+    ``n / SHRINK_RATIO^k`` above ``SHRINK_RATIO`` times the largest of them (5 000 lanes: 1 250, 312,
+    78, 16, 2), so that no batch runs long with fewer than a quarter of its lanes active (the
+    slowest of 5 000 lanes lags far behind the 16th slowest: 5 000-lane cycles were spent on a
+    handful of lanes)."""
+    chosen = {max(int(s), MIN_LANES) for s in (SHRINK_SIZES if sizes is None else sizes) if int(s) > 0}
+    if sizes is None and chosen:
+        n = n_experiments // SHRINK_RATIO
+        while n > SHRINK_RATIO * max(SHRINK_SIZES):
+            chosen.add(n)
+            n //= SHRINK_RATIO
+    return tuple(sorted((s for s in chosen if s < n_experiments), reverse=True))
 
 
 def _spec(x, shape=None, device=None) -> jax.ShapeDtypeStruct:
@@ -231,7 +249,7 @@ class ScheduleRunner:
     """
 
     def __init__(self, compiled: CompiledDiagram, plan: Plan, n_experiments: int,
-                 record: Recording = Recording(), shrink_sizes: Sequence[int] = SHRINK_SIZES,
+                 record: Recording = Recording(), shrink_sizes: Optional[Sequence[int]] = None,
                  grace_cycles: int = GRACE_CYCLES, device=None):
         plan.check()
         if grace_cycles < 0:
@@ -239,8 +257,7 @@ class ScheduleRunner:
         self.compiled, self.plan, self.n_experiments, self.record = compiled, plan, n_experiments, record
         self.device = device
         # a smaller batch has at least MIN_LANES lanes (a program for one would compile two anyway)
-        sizes = {max(int(s), MIN_LANES) for s in shrink_sizes if int(s) > 0}
-        self.sizes = tuple(sorted((s for s in sizes if s < n_experiments), reverse=True))
+        self.sizes = shrink_ladder(n_experiments, shrink_sizes)
         self.grace_cycles = int(grace_cycles)
         # the carry is donated: its buffers (a flat agent's dataset is ~2 GB per 100 experiments)
         # become the result's instead of being copied at every call
@@ -310,13 +327,14 @@ class ScheduleRunner:
         return self._run(carry, Plan.stop_segment(point), 0)
 
     def _run(self, carry: Carry, stop: int, level: int) -> Carry:
-        if level >= len(self.sizes) or self.sizes[level] >= carry.lanes.segment.shape[0]:
+        size = int(carry.lanes.segment.shape[0])
+        if level >= len(self.sizes) or self.sizes[level] >= size:
             return self._call(carry, stop, 0, NEVER)
         smaller = self.sizes[level]
         carry = self._call(carry, stop, smaller, NEVER)
         if self._n_active(carry, stop) == 0:
             return carry
-        carry = self._call(carry, stop, 0, self._grace(smaller))  # a short tail is not worth a compilation
+        carry = self._call(carry, stop, 0, self._grace(smaller, size))  # a short tail is not worth a compilation
         if self._n_active(carry, stop) == 0:
             return carry
         active = np.flatnonzero(np.asarray(carry.lanes.segment) < stop)
@@ -324,11 +342,15 @@ class ScheduleRunner:
             return self._call(carry, stop, 0, NEVER)
         return self._run_tail(carry, stop, level, active, smaller)
 
-    def _grace(self, size: int) -> int:
-        """Cycles a tail runs at the current size before moving into a batch of ``size`` lanes."""
-        pending = self._pending.get(size)
-        ready = size in self._programs or (pending is not None and pending.done())
-        return min(self.grace_cycles, READY_GRACE_CYCLES) if ready else self.grace_cycles
+    def _grace(self, smaller: int, size: int) -> int:
+        """Cycles a tail runs in its batch of ``size`` lanes before moving into one of ``smaller``:
+        ``grace_cycles`` (or ``READY_GRACE_CYCLES`` once that program is compiled) for a batch of
+        up to ``GRACE_LANES`` lanes, proportionally fewer for a bigger one (2 000 cycles of a
+        5 000-lane batch with 16 lanes active cost a 4 s run)."""
+        pending = self._pending.get(smaller)
+        ready = smaller in self._programs or (pending is not None and pending.done())
+        cycles = min(self.grace_cycles, READY_GRACE_CYCLES) if ready else self.grace_cycles
+        return min(cycles, max(1, cycles * GRACE_LANES // size))
 
     def _run_tail(self, carry: Carry, stop: int, level: int, active, smaller: int) -> Carry:
         """Run the ``active`` lanes in a batch of ``smaller`` lanes, then put them back."""

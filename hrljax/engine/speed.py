@@ -133,6 +133,14 @@ COMPACT_LANES = 32  # in a batch of at least COMPACT_MIN_BATCH lanes, up to this
 COMPACT_MIN_BATCH = 256
 
 
+def compact_lanes(batch: int) -> int:
+    """The block of a compact phase in a batch of ``batch`` lanes: :data:`COMPACT_LANES`, or in a
+    big batch a 32nd of it rounded up to a power of two (5 000 lanes: 256), so that the block holds
+    the lanes one cycle needs when episodes last 30 cycles or more (the lanes ending an episode in
+    a cycle grow with the batch: a fixed block sent a 5 000-lane batch to every lane in most cycles)."""
+    return max(COMPACT_LANES, 1 << max(0, batch // 32 - 1).bit_length())
+
+
 def _written_leaves(fn, lane) -> list:
     """For each leaf of ``lane``, whether ``fn(lane) -> lane`` writes it (returns another value
     than the one it got), found at trace time (``lane`` may be abstract)."""
@@ -161,7 +169,7 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
       the ``cond`` computed once: fused into every consumer instead, XLA would recompute a
       random draw in each.
     * *compact*, in a batch of :data:`COMPACT_MIN_BATCH` lanes or more, when between two and
-      :data:`COMPACT_LANES` lanes need it: those lanes are gathered into a block, ``fn`` runs
+      :func:`compact_lanes` lanes need it: those lanes are gathered into a block, ``fn`` runs
       on the block and the rows are written back. In a big batch some lane needs a reset in
       nearly every cycle; dense, that would cost a reset of every lane per cycle (a
       10 000-lane run computed its rare phases for all lanes in every cycle).
@@ -181,6 +189,7 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
         return [x for x, c in zip(jax.tree_util.tree_leaves(tree), changed) if c]
 
     per_lane = sum(math.prod(x.shape[1:]) for x in written(small))
+    block_size = compact_lanes(which.shape[0])
     lane_index = jnp.arange(which.shape[0], dtype=index_dtype())
 
     def every_lane(_):
@@ -198,7 +207,7 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
         n = jnp.sum(which.astype(index_dtype()))
         # the k-th lane that needs it: the first whose running count reaches k + 1 (no scatter, unlike nonzero)
         count = jnp.cumsum(which.astype(index_dtype()))
-        k = jnp.arange(1, COMPACT_LANES + 1, dtype=index_dtype())
+        k = jnp.arange(1, block_size + 1, dtype=index_dtype())
         idx = jnp.searchsorted(count, jnp.minimum(k, n), method="scan").astype(index_dtype())  # spares: the last
         block = jax.tree_util.tree_map(lambda x: x[idx], small)
         new = written(jax.vmap(lane_fn)(block, idx))
@@ -210,8 +219,8 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
 
     unchanged = lambda _: written(small)  # noqa: E731
     n = jnp.sum(which.astype(index_dtype()))
-    if which.shape[0] >= COMPACT_MIN_BATCH:  # none / one / a block of up to COMPACT_LANES / every lane
-        mode = jnp.where(n <= 1, n, jnp.where(n <= COMPACT_LANES, 2, 3))
+    if which.shape[0] >= COMPACT_MIN_BATCH:  # none / one / a block of up to block_size / every lane
+        mode = jnp.where(n <= 1, n, jnp.where(n <= block_size, 2, 3))
         out = jax.lax.switch(mode, (unchanged, lane_by_lane, compact, every_lane if per_lane <= DENSE_MAX_ELEMENTS
                                     else lane_by_lane), None)
     elif per_lane > DENSE_MAX_ELEMENTS:
