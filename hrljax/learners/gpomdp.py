@@ -164,6 +164,16 @@ def default_chunk(capacity: int) -> int:
 
 
 
+def _gradient_sizes(steps, score_fn, max_episode_steps, n_episodes) -> tuple:
+    """``(capacity, P, T, E)``: the buffer's rows, the score's length, the steps an episode may
+    last and the episodes a gradient averages over (at least one)."""
+    capacity = steps.r.shape[0]
+    P = jax.eval_shape(score_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
+                       jax.ShapeDtypeStruct(steps.a.shape[1:], steps.a.dtype)).shape[0]
+    T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
+    return capacity, P, T, max(1, int(n_episodes))
+
+
 def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, gamma: float,
                             aliasing: bool = False, max_episode_steps: Optional[int] = None,
                             chunk: Optional[int] = None, static_chunks: bool = False) -> Array:
@@ -201,14 +211,9 @@ def gpomdp_gradient_chunked(score_fn, steps, n_steps: Array, n_episodes: int, ga
     Computed in the compute dtype of the precision policy (indices in its index dtype).
     """
     cd, ix = compute_dtype(), index_dtype()
-    capacity = steps.r.shape[0]
-    p_spec = jax.eval_shape(score_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
-                            jax.ShapeDtypeStruct(steps.a.shape[1:], steps.a.dtype))
-    P = p_spec.shape[0]
+    capacity, P, T, E = _gradient_sizes(steps, score_fn, max_episode_steps, n_episodes)
     if capacity == 0:
         return jnp.zeros((P,), cd)
-    T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
-    E = max(1, int(n_episodes))
     B = max(1, min(int(default_chunk(capacity) if chunk is None else chunk), capacity))
     n_steps = jnp.asarray(n_steps, ix)
     n_chunks = -(-capacity // B) if static_chunks else (n_steps + B - 1) // B
@@ -309,14 +314,9 @@ def gpomdp_gradient_rows(score_fn, steps, n_steps: Array, n_episodes: int, gamma
     :func:`~hrljax.learners.base.step_rows`).
     """
     cd, ix = compute_dtype(), index_dtype()
-    capacity = steps.r.shape[0]
-    p_spec = jax.eval_shape(score_fn, jax.ShapeDtypeStruct(steps.s.shape[1:], steps.s.dtype),
-                            jax.ShapeDtypeStruct(steps.a.shape[1:], steps.a.dtype))
-    P = p_spec.shape[0]
+    capacity, P, T, E = _gradient_sizes(steps, score_fn, max_episode_steps, n_episodes)
     if capacity == 0:
         return jnp.zeros((P,), cd)
-    T = capacity if max_episode_steps is None else max(1, min(int(max_episode_steps), capacity))
-    E = max(1, int(n_episodes))
     n_steps = jnp.minimum(jnp.asarray(n_steps, ix), capacity)
     gamma_c = jnp.asarray(gamma, cd)
 
