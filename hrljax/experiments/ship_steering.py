@@ -20,7 +20,7 @@ from hrljax.blocks.control import control_block
 from hrljax.blocks.function import function_block
 from hrljax.diagram import Diagram
 from hrljax.distributions import diag_gaussian_distribution
-from hrljax.envs import Environment, ship_steering
+from hrljax.envs import ship_steering
 from hrljax.envs.ship_steering import wrap_angle
 from hrljax.experiments.experiment import Experiment
 from hrljax.experiments.presets import Preset, get_preset
