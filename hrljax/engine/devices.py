@@ -131,17 +131,14 @@ def _lane_sharding(columns) -> Optional["jax.sharding.NamedSharding"]:
     equal blocks of single-device arrays on distinct devices (or there is only one part)."""
     if len(columns) == 0 or len(columns[0]) < 2:
         return None
-    devices = []
-    for x in columns[0]:
-        if not isinstance(x, jax.Array) or len(x.devices()) != 1:
-            return None
-        devices.append(next(iter(x.devices())))
+    if not all(isinstance(x, jax.Array) and len(x.devices()) == 1 for x in columns[0]):
+        return None
+    devices = [next(iter(x.devices())) for x in columns[0]]
     if len(set(devices)) != len(devices):
         return None
-    for xs in columns:
-        if any(not isinstance(x, jax.Array) or x.ndim == 0 or x.shape[0] != xs[0].shape[0] or x.devices() != {d}
-               for x, d in zip(xs, devices)):
-            return None
+    if any(not isinstance(x, jax.Array) or x.ndim == 0 or x.shape[0] != xs[0].shape[0] or x.devices() != {d}
+           for xs in columns for x, d in zip(xs, devices)):
+        return None
     mesh = jax.sharding.Mesh(np.array(devices), (LANES,))
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(LANES))
 

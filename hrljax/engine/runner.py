@@ -17,9 +17,10 @@ lanes finish:
   long tail of one slow experiment costs a small batch's cycle, not a hundred-lane one.
 
 A tail moves into a smaller batch once it has lasted ``grace_cycles`` cycles at the current size
-(so short tails never wait for a compilation; fewer cycles in a batch bigger than ``GRACE_LANES``), or only ``READY_GRACE_CYCLES`` when the smaller
+(so short tails never wait for a compilation), or only ``READY_GRACE_CYCLES`` when the smaller
 batch's program is already compiled (the background compilation of :meth:`ScheduleRunner.compile`
-has finished): then a move costs a gather and a scatter, not a compilation. Where a lane runs
+has finished): then a move costs a gather and a scatter, not a compilation. A batch bigger than
+``GRACE_LANES`` lanes waits proportionally fewer cycles (the same lane-cycles). Where a lane runs
 never changes its numbers: the same settings give the same numbers, and a run resumed from a
 sync point repeats the uninterrupted one exactly. Experiment values do not depend on the other
 lanes nor on the batch size: a batch of one runs as two lanes (:data:`hrljax.engine.lanes.MIN_LANES`).
