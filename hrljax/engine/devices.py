@@ -75,8 +75,14 @@ def lane_blocks(n: int, count: int) -> List[slice]:
 
 
 def put(tree, device):
-    """``tree`` committed to ``device`` (unchanged for ``None``)."""
-    return tree if device is None else jax.device_put(tree, device)
+    """``tree`` committed to ``device`` (unchanged for ``None``, or when every leaf is there already:
+    ``device_put`` costs ~20 us a leaf even then, and each device's thread calls this on every run)."""
+    if device is None:
+        return tree
+    there = jax.sharding.SingleDeviceSharding(device)
+    if all(isinstance(x, jax.Array) and x.sharding == there for x in jax.tree_util.tree_leaves(tree)):
+        return tree
+    return jax.device_put(tree, device)
 
 
 LANES = "lanes"
@@ -136,8 +142,9 @@ def _lane_sharding(columns) -> Optional["jax.sharding.NamedSharding"]:
     devices = [next(iter(x.devices())) for x in columns[0]]
     if len(set(devices)) != len(devices):
         return None
-    if any(not isinstance(x, jax.Array) or x.ndim == 0 or x.shape[0] != xs[0].shape[0] or x.devices() != {d}
-           for xs in columns for x, d in zip(xs, devices)):
+    there = [jax.sharding.SingleDeviceSharding(d) for d in devices]
+    if any(not isinstance(x, jax.Array) or x.ndim == 0 or x.shape[0] != xs[0].shape[0] or x.sharding != t
+           for xs in columns for x, t in zip(xs, there)):
         return None
     mesh = jax.sharding.Mesh(np.array(devices), (LANES,))
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(LANES))
