@@ -1,13 +1,32 @@
-"""Shared fixtures."""
+"""Shared fixtures, and one persistent compilation cache for the whole test session."""
 import os
+import shutil
+import tempfile
 
 import jax
 import pytest
 
-# the command lines' persistent compilation cache stays off in tests (main() run in-process would
-# switch it on for the whole session, in the user's cache directory); tests/test_compile_cache.py
-# sets its own environment. HRLJAX_COMPILE_CACHE=DIR pytest ... opts in.
-os.environ.setdefault("HRLJAX_COMPILE_CACHE", "0")
+CACHE = "HRLJAX_COMPILE_CACHE"
+
+
+def pytest_configure(config):
+    """The session's tests and the command lines they launch share one fresh JAX compilation cache
+    (a temporary directory, removed at the end), never the user's: a program another test or
+    process compiled is loaded, not compiled again (the suite compiles the same small campaigns in
+    many subprocesses). ``HRLJAX_COMPILE_CACHE=0 pytest ...`` keeps it off, ``=DIR`` uses DIR;
+    tests/test_compile_cache.py sets its own environment."""
+    if not hasattr(config, "workerinput") and CACHE not in os.environ:  # the controller: workers inherit it
+        os.environ[CACHE] = tempfile.mkdtemp(prefix="hrljax-test-jax-cache-")
+        config._hrljax_cache = os.environ[CACHE]
+    from hrljax.compile_cache import enable_compile_cache
+
+    enable_compile_cache()
+
+
+def pytest_unconfigure(config):
+    path = getattr(config, "_hrljax_cache", None)
+    if path is not None:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 @pytest.fixture

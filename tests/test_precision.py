@@ -47,11 +47,18 @@ def test_64_bit_precision_needs_x64_and_says_how(name):
 
 
 def _run_short(compiled, n=3):
+    """A short learning run's ``(state, metrics)`` on the host."""
     runner = Runner(compiled, n_experiments=n, seed=4)
-    state = runner.init()
-    state, learned = runner.learn(state, 12)
-    state, evaluated = runner.evaluate(state, 3)
-    return jax.tree_util.tree_map(np.asarray, (state, learned, evaluated))
+    return jax.tree_util.tree_map(np.asarray, runner.learn(runner.init(), 12))
+
+
+def _shapes_short(compiled, n=2):
+    """The ``(state, learned, evaluated)`` a learning then an evaluation run would return, traced only
+    (``jax.eval_shape``: the dtypes of the compiled programs' outputs, without compiling them)."""
+    runner = Runner(compiled, n_experiments=n, seed=4)
+    state, learned = jax.eval_shape(runner._learn, runner.init(), runner._count(12))
+    _, evaluated = jax.eval_shape(runner._evaluate, state, runner._count(3))
+    return state, learned, evaluated
 
 
 def _leaf_dtypes(tree):
@@ -78,11 +85,11 @@ def test_every_leaf_takes_its_dtype_from_the_policy(x64):
     for name in ("float64", "mixed"):
         compiled = compile_diagram(exp.diagram, exp.env, precision=name)
         assert compiled.precision is precision.get_precision(name)
-        runs[name] = _run_short(compiled, n=2)
+        runs[name] = _shapes_short(compiled)
     state, learned, evaluated = runs["float64"]
-    kinds = {np.dtype(x.dtype) for x in jax.tree_util.tree_leaves((state, learned))}
+    kinds = {np.dtype(x.dtype) for x in jax.tree_util.tree_leaves((state, learned, evaluated))}
     assert kinds <= {np.dtype("float64"), np.dtype("int64"), np.dtype("uint32"), np.dtype("bool")}, kinds
-    assert np.isfinite(evaluated.J).all() and evaluated.J.dtype == np.float64
+    assert evaluated.J.dtype == np.float64
     state, learned, evaluated = runs["mixed"]
     assert state.env.pos.dtype == np.float32 and state.blocks["state"].output.dtype == np.float32
     assert state.blocks["low"].core.learner.rho.mu.dtype == np.float64

@@ -12,6 +12,7 @@ from hrljax.engine.runner import READY_GRACE_CYCLES, shrink_ladder
 from hrljax.schedule import Plan, ScheduleRunner, sync_points
 
 N, EPOCHS, LEARN, EVAL = 4, 3, 20, 5
+TRAJECTORY_POINTS = (EPOCHS,)  # the same plan everywhere: the session's compilation cache holds its programs
 RECORD = Recording(trajectory_experiments=(3,), trajectory_episodes=2, trajectory_every=5,
                    trajectory_max_steps=400, fit_params={"high": lambda s: s.params.W[:, 0]}, max_fits=4)
 
@@ -44,7 +45,7 @@ def protocol(setup):
     """The protocol of the N experiments in one batch (per-lane schedule)."""
     exp, runner = setup
     return run_protocol(exp, N, EPOCHS, seed=3, progress=False, learn_episodes=LEARN, eval_episodes=EVAL,
-                        runner=runner, sync_every=2)
+                        runner=runner, sync_every=2, trajectory_points=TRAJECTORY_POINTS)
 
 
 def test_sync_points():
@@ -73,7 +74,7 @@ def test_per_lane_schedule_equals_lock_step_runs(protocol, lock_step):
 def test_shrinking_the_batch_changes_nothing(setup, lock_step):
     exp, runner = setup
     J, L, steps, _, traj_last = lock_step
-    plan = Plan(EPOCHS, LEARN, EVAL, trajectory_points=(EPOCHS,))
+    plan = Plan(EPOCHS, LEARN, EVAL, trajectory_points=TRAJECTORY_POINTS)
     sched = ScheduleRunner(runner.compiled, plan, N, RECORD, shrink_sizes=(2,), grace_cycles=0)
     calls = []
     call = sched._call
@@ -109,7 +110,8 @@ def test_an_experiment_alone_equals_the_same_experiment_in_a_batch(setup, protoc
     for k in (3, 0, 1, 2):  # one compiled program for all (the first experiment is not compiled in)
         alone.first_experiment = k
         res = run_protocol(exp, 1, EPOCHS, seed=3, first_experiment=k, progress=False, learn_episodes=LEARN,
-                           eval_episodes=EVAL, runner=alone, sync_every=2, checkpoint=str(tmp_path / str(k)))
+                           eval_episodes=EVAL, runner=alone, sync_every=2, checkpoint=str(tmp_path / str(k)),
+                           trajectory_points=TRAJECTORY_POINTS)
         np.testing.assert_array_equal(res.J, protocol.J[k:k + 1])
         np.testing.assert_array_equal(res.L, protocol.L[k:k + 1])
         fits, fits4 = res.records["fits/high"], protocol.records["fits/high"][k:k + 1]

@@ -164,18 +164,18 @@ def test_cli_help_explains_every_option():
         assert opt in r.stdout
 
 
-def test_evaluation_skips_the_reward_blocks_and_changes_no_result(hpgpe):
+def test_evaluation_skips_the_reward_blocks_and_changes_no_result(hpgpe, runners):
     """Evaluation cycles compute only what the actions and alarms depend on: for H-PGPE not f2
     (the low level's reward) nor the reward accumulator. J, L and everything learnt afterwards
     are bit for bit those of the unpruned program."""
     from hrljax.compile import evaluation_blocks
 
-    exp, pruned = hpgpe
+    exp, _ = hpgpe
     assert evaluation_blocks(exp.diagram) == {"high", "f1", "low"}
     full = compile_diagram(exp.diagram, exp.env, prune_evaluation=False)
     out = []
-    for compiled in (pruned, full):
-        runner = Runner(compiled, 2, seed=5)
+    pruned_runner = configured(runners[4], 5)  # the module's compiled programs (pruned by default)
+    for runner in (pruned_runner, Runner(full, 4, seed=5)):
         state, metrics = runner.init(), []
         for run, n in ((runner.learn, 20), (runner.evaluate, 5), (runner.learn, 20), (runner.evaluate, 5)):
             state, m = run(state, n)

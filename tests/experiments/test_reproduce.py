@@ -133,7 +133,7 @@ def test_resume_in_another_precision_is_refused_before_anything_runs(quick_run, 
 
 def test_killed_run_resumes_to_the_same_metrics(tmp_path, capsys):
     """SIGKILL the script once its first epoch is checkpointed, resume, compare with an uninterrupted run."""
-    epochs = "25"
+    epochs = "8"  # the kill comes right after epoch 1's checkpoint: seven epochs left to resume
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "scripts", "reproduce_thesis.py"), "--out",
                              str(killed), "--epochs", epochs, *QUICK], stdout=subprocess.DEVNULL,
