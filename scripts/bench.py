@@ -28,8 +28,10 @@ Every case is compiled first (compile time measured separately). Then the cases 
 round's seed, so that all cases see the same load on a shared machine. Rounds go on until every
 case has run for ``--min-time`` seconds and at least ``--rounds`` times. A case's figure is env
 steps actually executed (finished lanes excluded) per second: ``lane_steps_per_s`` for its best
-round (noise only ever slows a run down) and ``mean_lane_steps_per_s`` over all rounds; the
-ratios use the best rounds. ``efficiency`` is the share of lane-cycles in which a lane was still
+round (noise only ever slows a run down) and ``mean_lane_steps_per_s`` over all rounds. A ratio
+``a / b`` is given twice: from the two best rounds (``ratios``), and as the median over rounds of
+the two cases' rates in the same round (``paired_ratios``: the same seed, seconds apart, so a
+lucky or unlucky stretch of the machine touches both; the steadier figure on a shared machine). ``efficiency`` is the share of lane-cycles in which a lane was still
 running: a lock-step run lasts as long as its slowest experiment.
 
 All cases are compiled in this one process, under the XLA options ``import hrljax`` sets
@@ -205,7 +207,7 @@ def main(argv=None) -> int:
         else:
             runs[case] = graph_case(ALGORITHM.get(case, "h-pgpe"), "-learn" in case, args.experiments, args.episodes,
                                     PRECISION.get(case, "float32"), DEVICES.get(case))
-    stats = {c: {"run_s": 0.0, "lane_steps": 0, "best": 0.0, "lane_cycles": 0, "rounds": 0} for c in cases}
+    stats = {c: {"run_s": 0.0, "lane_steps": 0, "best": 0.0, "lane_cycles": 0, "rounds": 0, "rates": []} for c in cases}
     seed = 0
     while seed < args.rounds or any(s["run_s"] < args.min_time for s in stats.values()):
         for case in cases:
@@ -215,6 +217,7 @@ def main(argv=None) -> int:
             s["lane_steps"] += int(steps.sum())
             s["lane_cycles"] += int(steps.max()) * len(steps)
             s["best"] = max(s["best"], steps.sum() / dt)
+            s["rates"].append(steps.sum() / dt)
             s["rounds"] += 1
         seed += 1
     results = {}
@@ -229,18 +232,19 @@ def main(argv=None) -> int:
         print(f"{case:16s} {r['lane_steps_per_s']:>12,.0f} lane-steps/s (best; mean {r['mean_lane_steps_per_s']:>12,.0f})"
               f"   compile {r['compile_s']:6.2f} s   efficiency {r['efficiency']:.2f}   "
               f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s, {r['repetitions']} runs)", flush=True)
-    ratios = {}
+    ratios, paired = {}, {}
     for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("graph-learn-f64", "graph-learn"), ("graph-learn-mixed", "graph-learn"),
                  ("reps-learn", "reps-eval"), ("graph-learn-2dev", "graph-learn")):
         if a in results and b in results:
             ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]
+            paired[f"{a} / {b}"] = float(np.median(np.divide(stats[a]["rates"], stats[b]["rates"])))
     for k, v in ratios.items():
-        print(f"{k:30s} {v:.2f}")
+        print(f"{k:30s} {v:.2f} (best rounds)   {paired[k]:.2f} (median of same-round ratios)")
     print(f"XLA loops hoisted into single functions: {hrljax._xla_flags.HOISTED_LOOPS}")
     scaling = scaling_table(points, devices)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"cases": results, "ratios": ratios, "scaling": scaling, "devices": devices,
+            json.dump({"cases": results, "ratios": ratios, "paired_ratios": paired, "scaling": scaling, "devices": devices,
                        "experiments": args.experiments,
                        "episodes": args.episodes, "xla_hoisted_loops": hrljax._xla_flags.HOISTED_LOOPS,
                        "x64": bool(jax.config.jax_enable_x64), "jax": jax.__version__,

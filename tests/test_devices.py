@@ -55,9 +55,13 @@ out = {
     "recorded_something": bool(np.isfinite(a.records["trajectories"]).any() and np.isfinite(a.records["fits/agent"]).any()),
     "resumed_on_one": c.resumed_from == 1 and same((a.J, a.L, a.state), (c.J, c.L, c.state)),
     "init": same(one.init(), two.init()),
+}
+one.seed, two.seed, one.first_experiment, two.first_experiment = 7, 7, 3, 3  # not compiled in: changed in place
+out.update({
+    "init_after_new_seed": same(one.init(), two.init()) and not same(one.init(), Runner(compiled, n, 0, 0, record).init()),
     "lock_step": same(one.learn(state, 3), two.learn(state, 3)),
     "J_moved": bool(np.any(a.J[:, -1] != a.J[:, 0])),
-}
+})
 from hrljax.engine.devices import join_lanes, lane_blocks, split_lanes
 tree = {"a": np.arange(8.0).reshape(4, 2), "b": np.arange(4)}
 parts = split_lanes(tree, lane_blocks(4, 2), two.devices)
@@ -79,8 +83,8 @@ def test_two_devices_give_the_numbers_of_one_bit_for_bit():
     assert out["devices"] == ["TFRT_CPU_0", "TFRT_CPU_1"] or len(out["devices"]) == 2
     assert out["blocks"] == [[0, 3], [3, 5]]
     assert out["J_moved"] and out["recorded_something"]
-    for key in ("protocol", "records", "resumed_on_one", "init", "lock_step", "equal_blocks_no_copy",
-                "unequal_blocks_on_one_device"):
+    for key in ("protocol", "records", "resumed_on_one", "init", "init_after_new_seed", "lock_step",
+                "equal_blocks_no_copy", "unequal_blocks_on_one_device"):
         assert out[key], key
 
 

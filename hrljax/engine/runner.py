@@ -120,8 +120,12 @@ class Runner:
         return experiment_ids_of(self.n_experiments, self.first_experiment, self.experiment_ids)
 
     def init(self) -> LaneState:
-        """Every experiment's initial state (lanes in order)."""
+        """Every experiment's initial state (lanes in order), from the runner's current ``seed`` and
+        experiments (both may be changed between runs: they are not compiled in)."""
         if self.groups:
+            ids = self.lane_experiments()
+            for g, b in zip(self.groups, self.blocks):
+                g.seed, g.experiment_ids = self.seed, ids[b]
             return join_lanes([g.init() for g in self.groups])
         keys = experiment_keys(self.seed, 0, self.n_experiments, self.lane_experiments())
         return self._init(put(keys, self.device))
