@@ -122,13 +122,11 @@ class Runner:
     def init(self) -> LaneState:
         """Every experiment's initial state (lanes in order), from the runner's current ``seed`` and
         experiments (both may be changed between runs: they are not compiled in)."""
-        if self.groups:
-            ids = self.lane_experiments()
-            for g, b in zip(self.groups, self.blocks):
-                g.seed, g.experiment_ids = self.seed, ids[b]
-            return join_lanes([g.init() for g in self.groups])
-        keys = experiment_keys(self.seed, 0, self.n_experiments, self.lane_experiments())
-        return self._init(put(keys, self.device))
+        ids = self.lane_experiments()
+        if self.groups:  # each block from this runner's seed and experiments, not the group's own copies
+            return join_lanes([g._init(put(experiment_keys(self.seed, 0, b.stop - b.start, ids[b]), g.device))
+                               for g, b in zip(self.groups, self.blocks)])
+        return self._init(put(experiment_keys(self.seed, 0, self.n_experiments, ids), self.device))
 
     def compile(self, state: LaneState) -> float:
         """Compile ``learn`` and ``evaluate`` ahead of time; returns (and adds up) the seconds spent
