@@ -77,6 +77,7 @@ import numpy as np
 
 from hrljax.envs.base import Environment
 from hrljax.precision import cast_floats, real_dtype
+from hrljax.trig import sin_cos
 
 Array = jax.Array
 
@@ -225,10 +226,11 @@ def ship_steering(
         pos, reward, absorbing = carry
         x, y, th, thd = pos[0], pos[1], pos[2], pos[3]
         vdt = p.v * p.dt
+        sin, cos = sin_cos(th)  # th is wrapped: inside sin_cos's range
         if nautical:
-            nx, ny = x + vdt * jnp.sin(th), y + vdt * jnp.cos(th)
+            nx, ny = x + vdt * sin, y + vdt * cos
         else:
-            nx, ny = x + vdt * jnp.cos(th), y + vdt * jnp.sin(th)
+            nx, ny = x + vdt * cos, y + vdt * sin
         nth = wrap_angle(th + p.dt * thd)
         # dt/T first: a division by the constant T compiles differently in XLA's scalar and
         # vectorised code (1 ulp), which would make an experiment depend on the batch size.

@@ -27,6 +27,7 @@ from hrljax.experiments.presets import Preset, get_preset
 from hrljax.features import constant, identity
 from hrljax.learners import Learner, adaptive_step, gpomdp, pgpe
 from hrljax.policies import abs_linear, diag_gaussian
+from hrljax import trig
 from hrljax.precision import PrecisionLike, get_precision
 
 HIERARCHICAL = ("h-pgpe", "h-pi", "h-gpomdp")
@@ -65,7 +66,7 @@ def angle_error(convention: str):
 
 def cos_reward(dtheta):
     """f2: the low level's reward ``cos(dtheta)``."""
-    return jnp.cos(dtheta)
+    return trig.cos(dtheta)
 
 
 ERROR_INTEGRALS = ("none", "low-episode", "episode")
