@@ -1,8 +1,8 @@
-"""``sin`` and ``cos`` as polynomials that XLA:CPU vectorises over a batch of lanes.
+"""``sin``, ``cos`` and ``atan2`` as polynomials that XLA:CPU vectorises over a batch of lanes.
 
-XLA:CPU computes ``jnp.sin`` / ``jnp.cos`` by calling the C library once per element (``sincos``
-in glibc, 10-25 ns a call in float64), so in a vmapped ship-steering diagram half of every cycle
-went into those calls. Here the same functions are written as elementwise arithmetic, which
+XLA:CPU computes ``jnp.sin`` / ``jnp.cos`` / ``jnp.arctan2`` by calling the C library once per
+element (10-25 ns a call in float64), so in a vmapped ship-steering diagram more than half of
+every cycle went into those calls. Here the same functions are written as elementwise arithmetic, which
 XLA fuses and LLVM vectorises (a few ns per element).
 
 The method is the classic one of fdlibm / musl:
@@ -12,6 +12,8 @@ The method is the classic one of fdlibm / musl:
 2. ``sin r = r + r^3 (S1 + r^2 P(r^2))`` and ``cos r = 1 - r^2/2 + r^4 Q(r^2)``, minimax
    polynomials on ``[-pi/4, pi/4]``;
 3. pick ``(sin, cos)`` of ``x`` from ``n mod 4``: ``(s, c), (c, -s), (-s, -c), (-c, s)``.
+
+:func:`atan2` is fdlibm's too (see there).
 
 Only float64 takes this path: within 0.8 ulp of the exact value for ``|x| <=
 REDUCTION_LIMIT`` (1.6e6, where the reduction stops being exact; tested against extended
@@ -42,6 +44,16 @@ _S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579
       2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
 _C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
       -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
+# fdlibm's atan: atan of 0.5, 1, 1.5, inf (head and tail), and its polynomial
+_ATAN_HI = (4.63647609000806093515e-01, 7.85398163397448278999e-01, 9.82793723247329054082e-01,
+            1.57079632679489655800e+00)
+_ATAN_LO = (2.26987774529616870924e-17, 3.06161699786838301793e-17, 1.39033110312309984516e-17,
+            6.12323399573676603587e-17)
+_AT = (3.33333333333329318027e-01, -1.99999999998764832476e-01, 1.42857142725034663711e-01,
+       -1.11111104054623557880e-01, 9.09088713343650656196e-02, -7.69187620504482999495e-02,
+       6.66107313738753120669e-02, -5.83357013379057348645e-02, 4.97687799461593236017e-02,
+       -3.65315727442169155270e-02, 1.62858201153657823623e-02)
+_PI_LO = 1.2246467991473531772e-16  # pi - float64(pi)
 
 
 def _reduce64(x: Array, n: Array) -> Tuple[Array, Array]:
@@ -89,6 +101,56 @@ def sin_cos(x) -> Tuple[Array, Array]:
     sin = jnp.where(x == 0.0, x, sin)  # the reduction turns -0 into +0
     inside = jnp.abs(x) <= REDUCTION_LIMIT
     return jnp.where(inside, sin, jnp.nan), jnp.where(inside, cos, jnp.nan)
+
+
+def _atan_reduced(a: Array) -> Array:
+    """``atan a`` for ``a >= 0`` (fdlibm: ``a`` moved next to 0, 0.5, 1, 1.5 or inf, then one
+    polynomial; ``atan(a) = atan(c) + atan((a - c) / (1 + a c))``)."""
+    c0, c1 = 7.0 / 16.0, 11.0 / 16.0
+    c2, c3 = 19.0 / 16.0, 39.0 / 16.0
+    i0, i1, i2 = a >= c0, a >= c1, a >= c2
+    i3 = a >= c3
+    one = jnp.ones_like(a)
+    num = jnp.where(i3, -one, jnp.where(i2, a - 1.5, jnp.where(i1, a - 1.0, jnp.where(i0, 2.0 * a - 1.0, a))))
+    den = jnp.where(i3, a, jnp.where(i2, 1.0 + 1.5 * a, jnp.where(i1, a + 1.0, jnp.where(i0, 2.0 + a, one))))
+    x = num / den
+    z = x * x
+    w = z * z
+    t = _AT
+    s1 = z * (t[0] + w * (t[2] + w * (t[4] + w * (t[6] + w * (t[8] + w * t[10])))))
+    s2 = w * (t[1] + w * (t[3] + w * (t[5] + w * (t[7] + w * t[9]))))
+    hi = jnp.where(i3, _ATAN_HI[3], jnp.where(i2, _ATAN_HI[2], jnp.where(i1, _ATAN_HI[1], _ATAN_HI[0])))
+    lo = jnp.where(i3, _ATAN_LO[3], jnp.where(i2, _ATAN_LO[2], jnp.where(i1, _ATAN_LO[1], _ATAN_LO[0])))
+    near_zero = x - x * (s1 + s2)
+    moved = hi - ((x * (s1 + s2) - lo) - x)
+    return jnp.where(i0, moved, near_zero)
+
+
+def atan2(y, x) -> Array:
+    """``atan2(y, x)`` elementwise, the angle of ``(x, y)`` in ``[-pi, pi]``, with the C
+    library's signed zeros and infinities: float64 by fdlibm's method (within 1.5 ulp: the
+    rounding of ``y / x`` adds to atan's own; the C library rounds correctly, and 82 % of the
+    results are its bits; subnormal arguments count as 0, as XLA:CPU flushes them), any other
+    dtype by ``jnp.arctan2``. 5.7 ns an element against 24 for ``jnp.arctan2`` here."""
+    y, x = jnp.asarray(y), jnp.asarray(x)
+    if y.dtype != jnp.float64 or x.dtype != jnp.float64:
+        return jnp.arctan2(y, x)
+    ay, ax = jnp.abs(y), jnp.abs(x)
+    neg_x = jnp.signbit(x)
+    pi, pio2 = _ATAN_HI[3] * 2.0, _ATAN_HI[3]
+    ratio = ay / ax  # inf / inf, 0 / 0: replaced below
+    z = _atan_reduced(jnp.where(jnp.isfinite(ratio), ratio, 0.0))
+    z = jnp.where(neg_x & (ay < 2.0 ** -60 * ax), 0.0, z)  # |y/x| tiny, x < 0: pi exactly
+    z = jnp.where(neg_x, pi - (z - _PI_LO), z)
+    z = jnp.where(ay > 2.0 ** 60 * ax, pio2 + 0.5 * _PI_LO, z)  # y dominates: pi/2, whatever x's sign
+    both_inf = jnp.isinf(ax) & jnp.isinf(ay)
+    z = jnp.where(both_inf, jnp.where(neg_x, 3.0 * pi / 4.0, pi / 4.0), z)
+    z = jnp.where(jnp.isinf(ax) & ~jnp.isinf(ay), jnp.where(neg_x, pi, 0.0), z)
+    z = jnp.where(jnp.isinf(ay) & ~jnp.isinf(ax), pio2, z)
+    z = jnp.where(ax == 0.0, jnp.where(ay == 0.0, jnp.where(neg_x, pi, 0.0), pio2), z)
+    z = jnp.where(ay == 0.0, jnp.where(neg_x, pi, 0.0), z)
+    z = jnp.where(jnp.signbit(y), -z, z)
+    return jnp.where(jnp.isnan(x) | jnp.isnan(y), jnp.nan, z)
 
 
 def sin(x) -> Array:

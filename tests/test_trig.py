@@ -64,3 +64,23 @@ def test_gradients_are_cos_and_minus_sin():
     dc = jax.vmap(jax.grad(trig.cos))(x)
     np.testing.assert_allclose(np.asarray(ds), np.cos(np.asarray(x)), rtol=0, atol=1e-14)
     np.testing.assert_allclose(np.asarray(dc), -np.sin(np.asarray(x)), rtol=0, atol=1e-14)
+
+
+def test_atan2_within_one_and_a_half_ulps():
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=200_000)
+    x = rng.normal(size=200_000) * np.exp(rng.uniform(-8, 8, 200_000))
+    a = np.asarray(jax.jit(trig.atan2)(jnp.asarray(y), jnp.asarray(x)))
+    if np.finfo(np.longdouble).nmant < 60:
+        pytest.skip("no extended precision long double on this platform")
+    assert _ulps(a, np.arctan2(y.astype(np.longdouble), x.astype(np.longdouble))).max() < 1.5
+
+
+def test_atan2_special_values_as_the_c_library():
+    values = [0.0, -0.0, 1.0, -1.0, 3e-300, np.inf, -np.inf, np.nan, 1e300, -1e300]
+    y, x = (v.ravel() for v in np.meshgrid(values, values))
+    got, want = np.asarray(trig.atan2(jnp.asarray(y), jnp.asarray(x))), np.arctan2(y, x)
+    same = (got == want) & (np.signbit(got) == np.signbit(want)) | (np.isnan(got) & np.isnan(want))
+    assert same.all(), list(zip(y[~same], x[~same], got[~same], want[~same]))
+    np.testing.assert_array_equal(np.asarray(trig.atan2(jnp.float32(1.0), jnp.float32(-2.0))),
+                                  np.asarray(jnp.arctan2(jnp.float32(1.0), jnp.float32(-2.0))))

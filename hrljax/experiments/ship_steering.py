@@ -57,7 +57,7 @@ def angle_error(convention: str):
     nautical = convention == "nautical"
 
     def f1(reference, state):
-        beta = wrap_angle(jnp.arctan2(reference[1] - state[1], reference[0] - state[0]))
+        beta = wrap_angle(trig.atan2(reference[1] - state[1], reference[0] - state[0]))
         theta = wrap_angle(jnp.pi / 2 - state[2]) if nautical else state[2]
         return jnp.reshape(wrap_angle(beta - theta), (1,))
 
