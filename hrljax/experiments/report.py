@@ -14,7 +14,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from hrljax.experiments.campaign_runs import Loaded, load_campaign
-from hrljax.experiments.statistics import LONG_EPISODE, curve_stats, sigma_path
+from hrljax.experiments.statistics import LONG_EPISODE, curve_stats, epochs_to_90, sigma_path
 from hrljax.experiments.thesis_campaigns import (COMPARED, LABELS, PARAM_FIGS, TRAJECTORY_FIGS, campaigns,
                                                  other_preset)
 from hrljax.experiments.thesis_figures import make_figures
@@ -265,7 +265,7 @@ def _check_hierarchical_steep(main: dict, st: dict) -> List[str]:
     out: List[str] = []
     keys_h = [("h-pgpe", "small"), ("h-pi", "small")]
     if all(k in st for k in keys_h):
-        parts, ok = [], True
+        parts, ok, misses = [], True, []
         for k in keys_h:
             near = -70.0 <= st[k]["final"] <= -50.0
             steep = st[k]["t90"] is not None and st[k]["t90"] <= 10
@@ -274,9 +274,16 @@ def _check_hierarchical_steep(main: dict, st: dict) -> List[str]:
             drop = st[k]["max_drop_after_t90"]
             parts.append(f"{LABELS[k[0]]}: final {_fmt(st[k]['final'], st[k]['final_h'])}, t90 {_t90s(st, k)}, largest "
                          f"fall of the mean after t90 {'—' if drop is None else f'{drop:.1f}'}")
+            missed = [what for what, held in (("ends outside [−70, −50]", near), ("is not steep (t90 > 10)", steep),
+                                              ("falls back after t90", stable)) if not held]
+            if missed:
+                misses.append(f"{LABELS[k[0]]} " + " and ".join(missed))
         out += [f"3. *H-PGPE and H-PI learn steeply and stably, ending near J ≈ −60 on the small domain* (check: "
                 f"final mean in [−70, −50], t90 ≤ 10, the mean never falls more than 5 below its running maximum "
                 f"after t90) — {_verdict(ok)}. " + "; ".join(parts) + ".", ""]
+        if misses:
+            out += [f"   *Where ours differ:* {'; '.join(misses)}. The threshold is ours; "
+                    f"{_thesis_t90s(keys_h)}", ""]
     else:
         out += [f"3. *H-PGPE and H-PI steep and stable near −60* — {_verdict(None)}.", ""]
     return out
@@ -379,6 +386,17 @@ def _preset_section(loaded: Dict[str, Loaded], figs: Dict[str, str]) -> List[str
     if not found:
         out += ["(Run both presets — the `*-corrected` / `*-thesis` campaigns — to fill this section.)", ""]
     return out
+
+
+def _thesis_t90s(keys) -> str:
+    """The epochs at which the thesis's own mean curves of ``keys`` make 90 % of their change."""
+    from hrljax.experiments.thesis_reference import thesis_curves
+
+    try:
+        t90s = [f"{LABELS[a]} {epochs_to_90(np.asarray(thesis_curves(d, 'J', a)[0]))}" for a, d in keys]
+    except KeyError:
+        return ""
+    return f"the thesis's own curves reach t90 at epoch: {', '.join(t90s)}."
 
 
 def _thesis_margins(keys, ref) -> str:

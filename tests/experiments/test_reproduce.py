@@ -188,6 +188,19 @@ def test_report_with_every_campaign_runs_every_check(tmp_path):
         assert f"### {name} —" in text
 
 
+def test_a_slow_hierarchical_curve_is_named_beside_the_thesis_s_own_t90(tmp_path):
+    rng = np.random.default_rng(0)
+    loaded = {c.name: synthetic(c, rng) for c in campaigns("thesis")}
+    slow = loaded["h-pi-small"]
+    x = np.arange(slow.J.shape[1])
+    loaded["h-pi-small"] = slow._replace(J=(-100.0 + 39.0 * (1 - np.exp(-0.15 * x)) + 0 * slow.J).astype(np.float32))
+    text = open(write_report(loaded, {}, str(tmp_path))).read()
+    claim = text[text.index("3. *H-PGPE and H-PI"):text.index("4. *H-GPOMDP")]
+    assert "**differs**" in claim and "*Where ours differ:* H-PI is not steep (t90 > 10)" in claim
+    assert "the thesis's own curves reach t90 at epoch: H-PGPE 9, H-PI 10." in claim
+    assert "H-PGPE is not" not in claim and "Where ours differ" not in text[text.index("4. *H-GPOMDP"):]
+
+
 def test_report_explains_by_float32_only_what_ran_in_float32(tmp_path):
     rng = np.random.default_rng(0)
     loaded = {}
