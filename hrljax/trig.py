@@ -32,7 +32,11 @@ from typing import Tuple
 import jax.numpy as jnp
 import numpy as np
 
+from hrljax.precision import FLOAT64
+
 Array = jnp.ndarray
+
+_DOUBLE = FLOAT64.real  # the one dtype computed here (float64)
 
 REDUCTION_LIMIT = 2.0 ** 19 * np.pi  # |n| < 2^20: every n * (33-bit part of pi/2) is exact
 
@@ -88,7 +92,7 @@ def sin_cos(x) -> Tuple[Array, Array]:
     """``(sin x, cos x)`` elementwise: float64 by the polynomials above (NaN where
     ``|x| > REDUCTION_LIMIT``), any other dtype by ``jnp.sin`` / ``jnp.cos``."""
     x = jnp.asarray(x)
-    if x.dtype != jnp.float64:
+    if x.dtype != _DOUBLE:
         return jnp.sin(x), jnp.cos(x)
     n = jnp.round(x * _INV_PIO2)
     s, c = _kernels64(*_reduce64(x, n))
@@ -133,7 +137,7 @@ def atan2(y, x) -> Array:
     results are its bits; subnormal arguments count as 0, as XLA:CPU flushes them), any other
     dtype by ``jnp.arctan2``. 5.7 ns an element against 24 for ``jnp.arctan2`` here."""
     y, x = jnp.asarray(y), jnp.asarray(x)
-    if y.dtype != jnp.float64 or x.dtype != jnp.float64:
+    if y.dtype != _DOUBLE or x.dtype != _DOUBLE:
         return jnp.arctan2(y, x)
     ay, ax = jnp.abs(y), jnp.abs(x)
     neg_x = jnp.signbit(x)
