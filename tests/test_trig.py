@@ -15,6 +15,15 @@ def _ulps(value, exact):
     return (np.abs(value.astype(np.longdouble) - exact) / spacing).astype(np.float64)
 
 
+EXTENDED = np.finfo(np.longdouble).nmant >= 60  # x86's 80-bit long double
+SLACK = 0.0 if EXTENDED else 0.55  # else numpy's float64 is the reference, itself within 0.52 ulp
+
+
+def _reference(fn, *args):
+    """``fn`` of ``args`` in extended precision where the platform has it, else in float64."""
+    return fn(*(a.astype(np.longdouble) if EXTENDED else a for a in args))
+
+
 def _arguments():
     rng = np.random.default_rng(0)
     near = rng.integers(-600_000, 600_000, 20_000) * (np.pi / 2)  # where the reduction cancels most
@@ -26,11 +35,8 @@ def _arguments():
 def test_float64_within_one_ulp_of_the_exact_values():
     x = _arguments()
     s, c = (np.asarray(v) for v in jax.jit(trig.sin_cos)(jnp.asarray(x)))
-    exact = x.astype(np.longdouble)
-    if np.finfo(np.longdouble).nmant < 60:
-        pytest.skip("no extended precision long double on this platform")
-    assert _ulps(s, np.sin(exact)).max() < 0.8
-    assert _ulps(c, np.cos(exact)).max() < 1.1  # 1.06 at worst, next to a multiple of pi/2
+    assert _ulps(s, _reference(np.sin, x)).max() < 0.8 + SLACK
+    assert _ulps(c, _reference(np.cos, x)).max() < 1.1 + SLACK  # 1.06 at worst, next to a multiple of pi/2
     # mostly the C library's bits: the two differ by one rounding in a few % of arguments
     assert np.mean(s == np.sin(x)) > 0.9 and np.mean(c == np.cos(x)) > 0.9
 
@@ -71,9 +77,7 @@ def test_atan2_within_one_and_a_half_ulps():
     y = rng.normal(size=200_000)
     x = rng.normal(size=200_000) * np.exp(rng.uniform(-8, 8, 200_000))
     a = np.asarray(jax.jit(trig.atan2)(jnp.asarray(y), jnp.asarray(x)))
-    if np.finfo(np.longdouble).nmant < 60:
-        pytest.skip("no extended precision long double on this platform")
-    assert _ulps(a, np.arctan2(y.astype(np.longdouble), x.astype(np.longdouble))).max() < 1.5
+    assert _ulps(a, _reference(np.arctan2, y, x)).max() < 1.5 + SLACK
 
 
 def test_atan2_special_values_as_the_c_library():
