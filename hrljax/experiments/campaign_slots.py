@@ -40,7 +40,7 @@ def estimated_cost(c: Campaign) -> int:
     if c.algorithm == "h-gpomdp":
         return 4  # frequent low-level fits
     if c.algorithm in ("gpomdp", "h-pgpe", "h-pi"):
-        return 3  # flat GPOMDP: its fit over a long buffer of 150-D scores
+        return 3  # flat GPOMDP for its fit over a long buffer of 150-D scores, the others for their two levels
     return 1
 
 
