@@ -13,7 +13,12 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
 * ``graph-learn-2dev`` — the ``graph-learn`` case with its 100 experiments spread over 2 devices
   (:mod:`hrljax.engine.devices`; every other case runs on one);
 * ``pgpe-learn`` — flat PGPE learning in float64: the like-for-like figure against mushroom-rl,
-  the numpy library the thesis's code ran on.
+  the numpy library the thesis's code ran on;
+* ``host-loop`` / ``host-loop-2dev`` — no hrljax at all: a compute-bound JAX loop (each lane
+  iterates ``x <- sin(x) * 1.0001`` on 8 float32 numbers) on one device, and the same lanes cut in
+  two halves run on 2 devices in two threads, the way ``graph-learn-2dev`` runs. Their ratio is
+  what this machine gives a second device with no engine in the way: the ceiling for
+  ``graph-learn-2dev / graph-learn``.
 
 ``--scaling 1,100,1000,10000`` adds a scaling table: ``graph-learn`` on the per-lane schedule
 (one protocol epoch: evaluation, learning run, evaluation) at each number of experiments, each
@@ -61,10 +66,11 @@ from hrljax import Runner, compile_diagram  # noqa: E402
 from hrljax.experiments import experiment  # noqa: E402
 
 CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "graph-learn-mixed", "graph-learn-2dev", "fused-eval",
-         "reps-eval", "reps-learn", "pgpe-learn")
+         "reps-eval", "reps-learn", "pgpe-learn", "host-loop", "host-loop-2dev")
 PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed", "pgpe-learn": "float64"}  # others: float32
 ALGORITHM = {"reps-eval": "reps", "reps-learn": "reps", "pgpe-learn": "pgpe"}  # others: h-pgpe
-DEVICES = {"graph-learn-2dev": 2}  # others: one device
+DEVICES = {"graph-learn-2dev": 2, "host-loop-2dev": 2}  # others: one device
+HOST_LOOP_STEPS = 200_000  # iterations per lane of the host-loop cases (~0.1 s for 100 lanes)
 SCALING_EPISODES = (20, 5)  # learning, evaluation episodes of the scaling table's epoch
 SCALING_RUNS = 3  # timed runs of each scaling point after the first (which compiles)
 
@@ -102,6 +108,34 @@ def fused_case(n_experiments: int, n_episodes: int):
         t0 = time.perf_counter()
         out = jax.block_until_ready(compiled(jnp.int32(seed)))
         return time.perf_counter() - t0, np.asarray(out[2]).astype(int)
+
+    return compile_s, run
+
+
+def host_loop_case(n_experiments: int, devices: int):
+    """``(compile_s, run(seed) -> (seconds, steps [lanes]))`` for the engine-free loop on ``devices``
+    devices (contiguous halves of the lanes, one thread per device, as :class:`hrljax.Runner`)."""
+    from hrljax.engine.devices import in_parallel
+
+    options = hrljax._xla_flags.compile_options()
+
+    def loop(x):
+        return jax.lax.fori_loop(0, HOST_LOOP_STEPS, lambda _, v: jnp.sin(v) * jnp.float32(1.0001), x)
+
+    sizes = [n_experiments // devices + (k < n_experiments % devices) for k in range(devices)]
+    t0 = time.perf_counter()
+    parts = []
+    for device, size in zip(jax.devices()[:devices], sizes):
+        x = jax.device_put(jnp.full((size, 8), 0.5, jnp.float32), device)
+        parts.append((jax.jit(loop, compiler_options=options).lower(x).compile(), x))
+    compile_s = time.perf_counter() - t0
+
+    def run(seed: int):
+        inputs = [jax.block_until_ready(x + jnp.float32(seed) * jnp.float32(1e-3)) for _, x in parts]
+        calls = [lambda f=f, x=x: jax.block_until_ready(f(x)) for (f, _), x in zip(parts, inputs)]
+        t0 = time.perf_counter()
+        in_parallel(calls)
+        return time.perf_counter() - t0, np.full(n_experiments, HOST_LOOP_STEPS)
 
     return compile_s, run
 
@@ -170,7 +204,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of the cases")
     ap.add_argument("--devices", type=int, default=None, metavar="N",
                     help="CPU host devices to make before JAX starts (default: the usable cores, at least 2 when "
-                    "graph-learn-2dev is asked); the scaling table runs on min(N, experiments)")
+                    "graph-learn-2dev or host-loop-2dev is asked); the scaling table runs on min(N, experiments)")
     ap.add_argument("--scaling", default="", metavar="LIST",
                     help="numbers of experiments for the scaling table, e.g. 1,100,1000,10000 (default: none)")
     ap.add_argument("--scaling-point", type=int, default=None, help=argparse.SUPPRESS)
@@ -194,7 +228,8 @@ def main(argv=None) -> int:
     needed = max([DEVICES.get(c, 1) for c in cases] + [1])
     devices = args.devices if args.devices is not None else max(usable_cores(), needed)
     if devices < needed:
-        return _usage(f"--devices {devices}: the case graph-learn-2dev needs 2 devices")
+        wants = ", ".join(c for c in cases if DEVICES.get(c, 1) > devices)
+        return _usage(f"--devices {devices}: the case(s) {wants} need {needed} devices")
     if devices > args.experiments and any(c in DEVICES for c in cases):
         return _usage(f"--devices {devices} is more than --experiments {args.experiments}")
     use_host_devices(devices)
@@ -204,6 +239,8 @@ def main(argv=None) -> int:
     for case in cases:
         if case == "fused-eval":
             runs[case] = fused_case(args.experiments, args.episodes)
+        elif case.startswith("host-loop"):
+            runs[case] = host_loop_case(args.experiments, DEVICES.get(case, 1))
         else:
             runs[case] = graph_case(ALGORITHM.get(case, "h-pgpe"), "-learn" in case, args.experiments, args.episodes,
                                     PRECISION.get(case, "float32"), DEVICES.get(case))
@@ -227,14 +264,15 @@ def main(argv=None) -> int:
                          "compile_s": runs[case][0], "lane_steps": s["lane_steps"], "run_s": s["run_s"],
                          "repetitions": s["rounds"], "efficiency": s["lane_steps"] / s["lane_cycles"],
                          "precision": PRECISION.get(case, "float32"), "devices": DEVICES.get(case, 1),
-                         "algorithm": ALGORITHM.get(case, "fused" if case == "fused-eval" else "h-pgpe")}
+                         "algorithm": ALGORITHM.get(case, "fused" if case == "fused-eval" else
+                                                    "none" if case.startswith("host-loop") else "h-pgpe")}
         r = results[case]
         print(f"{case:16s} {r['lane_steps_per_s']:>12,.0f} lane-steps/s (best; mean {r['mean_lane_steps_per_s']:>12,.0f})"
               f"   compile {r['compile_s']:6.2f} s   efficiency {r['efficiency']:.2f}   "
               f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s, {r['repetitions']} runs)", flush=True)
     ratios, paired = {}, {}
     for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("graph-learn-f64", "graph-learn"), ("graph-learn-mixed", "graph-learn"),
-                 ("reps-learn", "reps-eval"), ("graph-learn-2dev", "graph-learn")):
+                 ("reps-learn", "reps-eval"), ("graph-learn-2dev", "graph-learn"), ("host-loop-2dev", "host-loop")):
         if a in results and b in results:
             ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]
             paired[f"{a} / {b}"] = float(np.median(np.divide(stats[a]["rates"], stats[b]["rates"])))
