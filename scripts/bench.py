@@ -70,7 +70,7 @@ CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "graph-learn-mixed", "g
 PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed", "pgpe-learn": "float64"}  # others: float32
 ALGORITHM = {"reps-eval": "reps", "reps-learn": "reps", "pgpe-learn": "pgpe"}  # others: h-pgpe
 DEVICES = {"graph-learn-2dev": 2, "host-loop-2dev": 2}  # others: one device
-HOST_LOOP_STEPS = 200_000  # iterations per lane of the host-loop cases (~0.1 s for 100 lanes)
+HOST_LOOP_STEPS = 200_000  # iterations per lane of the host-loop cases (~0.3 s for 100 lanes on one core)
 SCALING_EPISODES = (20, 5)  # learning, evaluation episodes of the scaling table's epoch
 SCALING_RUNS = 3  # timed runs of each scaling point after the first (which compiles)
 
@@ -115,14 +115,14 @@ def fused_case(n_experiments: int, n_episodes: int):
 def host_loop_case(n_experiments: int, devices: int):
     """``(compile_s, run(seed) -> (seconds, steps [lanes]))`` for the engine-free loop on ``devices``
     devices (contiguous halves of the lanes, one thread per device, as :class:`hrljax.Runner`)."""
-    from hrljax.engine.devices import in_parallel
+    from hrljax.engine.devices import in_parallel, lane_blocks
 
     options = hrljax._xla_flags.compile_options()
 
     def loop(x):
         return jax.lax.fori_loop(0, HOST_LOOP_STEPS, lambda _, v: jnp.sin(v) * jnp.float32(1.0001), x)
 
-    sizes = [n_experiments // devices + (k < n_experiments % devices) for k in range(devices)]
+    sizes = [b.stop - b.start for b in lane_blocks(n_experiments, devices)]
     t0 = time.perf_counter()
     parts = []
     for device, size in zip(jax.devices()[:devices], sizes):
