@@ -242,9 +242,9 @@ def _check_black_box_premature(main: dict, st: dict) -> List[str]:
             ok &= fast and plateau and (below or ref not in st)
             parts.append(f"{LABELS[k[0]]}{_n(main, st, k)}: t90 {_t90s(st, k)}, last-5-epoch change {st[k]['last5']:+.1f}, final "
                          f"{_fmt(st[k]['final'], st[k]['final_h'])}{sig_txt}")
-            missed = [what for what, held in (("is not fast (t90 > 5)", fast), ("has no plateau", plateau),
-                                              (f"plateaus only {st[ref]['final'] - st[k]['final']:.1f} below H-PGPE's "
-                                               "final J (threshold 5)", below or ref not in st)) if not held]
+            missed = [what for what, held in (("is not fast (t90 > 5)", fast), ("has no plateau", plateau)) if not held]
+            if not (below or ref not in st):
+                missed.append(f"plateaus only {st[ref]['final'] - st[k]['final']:.1f} below H-PGPE's final J (threshold 5)")
             if missed:
                 misses.append(f"{LABELS[k[0]]} " + " and ".join(missed))
         out += [f"2. *REPS and RWR find the gate fast but converge prematurely* (check: t90 ≤ 5, a plateau "

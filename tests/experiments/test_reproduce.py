@@ -188,6 +188,20 @@ def test_report_with_every_campaign_runs_every_check(tmp_path):
         assert f"### {name} —" in text
 
 
+@pytest.mark.parametrize("names", [["gpomdp-small", "pgpe-small", "reps-small", "rwr-small"], ["h-gpomdp-small"],
+                                   ["h-pi-small", "h-pi-regular"]])
+def test_report_on_some_campaigns_says_which_checks_it_could_not_make(tmp_path, names):
+    """A ``--campaigns`` subset: every check whose campaigns are missing says so; none raises."""
+    rng = np.random.default_rng(0)
+    loaded = {c.name: synthetic(c, rng) for c in campaigns("thesis") if c.name in names}
+    text = open(write_report(loaded, {}, str(tmp_path))).read()
+    for i in range(1, 7):
+        assert re.search(rf"^{i}\. \*", text, re.M), i
+    assert text.count("not checked") + text.count("**agrees**") + text.count("**differs**") == 6
+    for name in names:
+        assert f"### {name} —" in text
+
+
 def test_a_slow_hierarchical_curve_is_named_beside_the_thesis_s_own_t90(tmp_path):
     rng = np.random.default_rng(0)
     loaded = {c.name: synthetic(c, rng) for c in campaigns("thesis")}
