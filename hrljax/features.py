@@ -1,8 +1,9 @@
 """Feature maps phi(x): small records of a static size and a pure function.
 
 A :class:`Features` is ``(n_features, apply)`` with ``apply(x) -> phi`` mapping a 1-D state ``x``
-to a 1-D feature vector of static length ``n_features``. Records are callable (``features(x)``),
-compose with ``jax.vmap`` and carry no state.
+to a 1-D feature vector of static length ``n_features``; tile codings add ``active(x)``, their
+non-zero entries, which :func:`linear` uses to compute ``W @ phi(x)`` from those weights only.
+Records are callable (``features(x)``), compose with ``jax.vmap`` and carry no state.
 
 Dtypes follow the input (see :mod:`hrljax.precision`): a floating ``x`` gives features of
 ``x.dtype``, a non-floating one features in the policy's real dtype (:func:`float_dtype`); static
@@ -12,7 +13,7 @@ indices are computed in the policy's index dtype.
 from __future__ import annotations
 
 import itertools
-from typing import Callable, NamedTuple, Sequence, Union
+from typing import Callable, NamedTuple, Optional, Sequence, Union
 
 import jax
 import jax.numpy as jnp
@@ -39,13 +40,44 @@ class Features(NamedTuple):
       n_features: static length of ``phi(x)``.
       apply: ``apply(x) -> phi``, ``x`` a 1-D array, ``phi`` ``[n_features]`` in
         :func:`float_dtype` of ``x``.
+      active: for a sparse coding, ``active(x) -> (index [k], value [k])`` with
+        ``phi(x) = sum_k value_k e_{index_k}`` (tile codings: one entry per tiling); ``None``
+        otherwise. :func:`linear` uses it to read only the active weights.
     """
 
     n_features: int
     apply: Callable[[Array], Array]
+    active: Optional[Callable] = None
 
     def __call__(self, x: Array) -> Array:
         return self.apply(x)
+
+
+def linear(W: Array, features: Features, x: Array) -> Array:
+    """``W @ phi(x)`` for ``W [rows, n_features]``.
+
+    A sparse coding (``features.active``: ``phi = sum_k value_k e_{index_k}``) reads only its
+    active columns, ``W[:, index] @ value``. For finite weights that is the same number: the
+    dense product only adds zeros to it. Derivatives are the dense ones (``d/dW = g phi^T``, no
+    scatter: a scatter would keep a run's loop off XLA:CPU's single-function path).
+    """
+    if features.active is None:
+        return W @ features(x)
+    index, value = features.active(x)
+    return _active_columns(W, index, value)
+
+
+@jax.custom_jvp
+def _active_columns(W, index, value):
+    return jnp.take(W, index, axis=1, mode="clip") @ value
+
+
+@_active_columns.defjvp
+def _active_columns_jvp(primals, tangents):
+    W, index, value = primals
+    dW, _, dvalue = tangents
+    phi = jnp.sum(jax.nn.one_hot(index, W.shape[1], dtype=value.dtype) * value[:, None], axis=0)
+    return _active_columns(W, index, value), dW @ phi + jnp.take(W, index, axis=1, mode="clip") @ dvalue
 
 
 def constant() -> Features:
@@ -149,7 +181,7 @@ def tilings(lows, highs, n_tiles, components: Sequence[int] | None = None) -> Fe
     total = int(np.sum(sizes))
     widths = highs - lows  # [n_t, D], computed once on the host
 
-    def apply(x: Array) -> Array:
+    def active(x: Array):
         dt, ix = float_dtype(x), index_dtype()
         lo, hi, width, nf = (jnp.asarray(v, dt) for v in (lows, highs, widths, n))
         xs = jnp.asarray(x, dt)[jnp.asarray(comps, ix)]
@@ -157,10 +189,13 @@ def tilings(lows, highs, n_tiles, components: Sequence[int] | None = None) -> Fe
         comp = jnp.floor((xs - lo) * nf / width).astype(ix)
         comp = jnp.clip(comp, 0, jnp.asarray(n - 1, ix))  # float rounding just below hi
         index = jnp.asarray(offsets, ix) + jnp.sum(comp * jnp.asarray(mult, ix), axis=-1, dtype=ix)  # [n_t]
-        onehot = jax.nn.one_hot(index, total, dtype=dt) * inside[:, None].astype(dt)
-        return jnp.sum(onehot, axis=0)
+        return index, inside.astype(dt)
 
-    return Features(total, apply)
+    def apply(x: Array) -> Array:
+        index, value = active(x)
+        return jnp.sum(jax.nn.one_hot(index, total, dtype=value.dtype) * value[:, None], axis=0)
+
+    return Features(total, apply, active)
 
 
 def tiles(

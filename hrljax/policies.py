@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hrljax.features import Features, float_dtype
+from hrljax.features import Features, float_dtype, linear
 from hrljax.precision import as_compute, compute_dtype, index_dtype
 
 Array = jax.Array
@@ -82,7 +82,7 @@ def diag_gaussian(features: Features, mean_weights, std) -> Policy:
         return GaussianParams(as_compute(W0), as_compute(std0))
 
     def mean(params: GaussianParams, obs: Array) -> Array:
-        return params.W @ features(obs)
+        return linear(params.W, features, obs)
 
     def sample(params: GaussianParams, obs: Array, key: Array) -> Array:
         eps = jax.random.normal(key, (action_dim,), params.std.dtype)
@@ -111,8 +111,7 @@ def deterministic_linear(features: Features, action_dim: int) -> DeterministicPo
     nf = features.n_features
 
     def apply(theta: Array, obs: Array) -> Array:
-        W = jnp.reshape(theta, (action_dim, nf))
-        return W @ features(obs)
+        return linear(jnp.reshape(theta, (action_dim, nf)), features, obs)
 
     return DeterministicPolicy(n_params=int(action_dim) * nf, apply=apply)
 

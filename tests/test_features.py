@@ -88,3 +88,46 @@ def test_features_follow_the_input_dtype(x64):
         assert phi(xi).dtype == np.float32, name  # default policy: real = float32
         with precision.use("float64"):
             assert phi(xi).dtype == np.float64, name
+
+
+def _thesis_tiles_and_points(n_tilings=1):
+    phi = F.tiles([0.0, 0.0, -math.pi], [150.0, 150.0, math.pi], [5, 5, 6], n_tilings=n_tilings)
+    rng = np.random.default_rng(3)
+    xs = np.c_[rng.uniform(-10, 160, 400), rng.uniform(-10, 160, 400), rng.uniform(-4, 4, 400), rng.normal(size=400)]
+    W = rng.normal(size=(2, phi.n_features))
+    return phi, jnp.asarray(W, jnp.float32), jnp.asarray(xs, jnp.float32)
+
+
+def test_linear_reads_the_active_tiles_and_gives_the_dense_product():
+    phi, W, xs = _thesis_tiles_and_points()
+    dense = jax.jit(jax.vmap(lambda x: W @ phi(x)))(xs)
+    sparse = jax.jit(jax.vmap(lambda x: F.linear(W, phi, x)))(xs)
+    inside = np.asarray(jnp.any(jax.vmap(phi)(xs) != 0, axis=1))
+    assert 50 < inside.sum() < 400  # points inside and outside the box
+    np.testing.assert_array_equal(np.asarray(sparse)[inside].view(np.uint32), np.asarray(dense)[inside].view(np.uint32))
+    assert np.all(np.asarray(sparse)[~inside] == 0)  # outside: a zero (its sign may be the weight's)
+    index, value = phi.active(xs[0])
+    assert index.shape == value.shape == (1,)
+    # several tilings: the sum over the active weights
+    phi3, W3, _ = _thesis_tiles_and_points(n_tilings=3)
+    W3 = jnp.asarray(np.random.default_rng(4).normal(size=(2, phi3.n_features)), jnp.float32)
+    np.testing.assert_allclose(jax.vmap(lambda x: F.linear(W3, phi3, x))(xs), jax.vmap(lambda x: W3 @ phi3(x))(xs),
+                               rtol=1e-6, atol=1e-6)
+    # a feature map without a sparse form is the dense product itself
+    poly = F.polynomial([[0, 0], [1, 0], [1, 1]])
+    np.testing.assert_array_equal(F.linear(W[:, :3], poly, xs[1]), W[:, :3] @ poly(xs[1]))
+
+
+def test_linear_derivatives_are_the_dense_ones_without_a_scatter():
+    phi, W, xs = _thesis_tiles_and_points()
+
+    def loss(W, product):
+        return jnp.sum(jnp.sin(jax.vmap(product, in_axes=(None, 0))(W, xs)))
+
+    dense = jax.grad(loss)(W, lambda W, x: W @ phi(x))
+    sparse = jax.grad(loss)(W, lambda W, x: F.linear(W, phi, x))
+    np.testing.assert_array_equal(sparse, dense)
+    hlo = jax.jit(jax.grad(lambda W: loss(W, lambda W, x: F.linear(W, phi, x)))).lower(W).as_text()
+    assert "scatter" not in hlo  # a scatter keeps a run's loop off XLA:CPU's single-function path
+    tangent = jax.jvp(lambda W: F.linear(W, phi, xs[5]), (W,), (jnp.ones_like(W),))[1]
+    np.testing.assert_array_equal(tangent, jnp.ones_like(W) @ phi(xs[5]))
