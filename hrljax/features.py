@@ -67,6 +67,11 @@ def linear(W: Array, features: Features, x: Array) -> Array:
     return _active_columns(W, index, value)
 
 
+def _dense(index: Array, value: Array, n: int) -> Array:
+    """``sum_k value_k e_{index_k}`` as a length-``n`` vector."""
+    return jnp.sum(jax.nn.one_hot(index, n, dtype=value.dtype) * value[:, None], axis=0)
+
+
 @jax.custom_jvp
 def _active_columns(W, index, value):
     return jnp.take(W, index, axis=1, mode="clip") @ value
@@ -76,8 +81,8 @@ def _active_columns(W, index, value):
 def _active_columns_jvp(primals, tangents):
     W, index, value = primals
     dW, _, dvalue = tangents
-    phi = jnp.sum(jax.nn.one_hot(index, W.shape[1], dtype=value.dtype) * value[:, None], axis=0)
-    return _active_columns(W, index, value), dW @ phi + jnp.take(W, index, axis=1, mode="clip") @ dvalue
+    columns = jnp.take(W, index, axis=1, mode="clip")
+    return columns @ value, dW @ _dense(index, value, W.shape[1]) + columns @ dvalue
 
 
 def constant() -> Features:
@@ -192,8 +197,7 @@ def tilings(lows, highs, n_tiles, components: Sequence[int] | None = None) -> Fe
         return index, inside.astype(dt)
 
     def apply(x: Array) -> Array:
-        index, value = active(x)
-        return jnp.sum(jax.nn.one_hot(index, total, dtype=value.dtype) * value[:, None], axis=0)
+        return _dense(*active(x), total)
 
     return Features(total, apply, active)
 

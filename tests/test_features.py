@@ -110,7 +110,6 @@ def test_linear_reads_the_active_tiles_and_gives_the_dense_product():
     assert index.shape == value.shape == (1,)
     # several tilings: the sum over the active weights
     phi3, W3, _ = _thesis_tiles_and_points(n_tilings=3)
-    W3 = jnp.asarray(np.random.default_rng(4).normal(size=(2, phi3.n_features)), jnp.float32)
     np.testing.assert_allclose(jax.vmap(lambda x: F.linear(W3, phi3, x))(xs), jax.vmap(lambda x: W3 @ phi3(x))(xs),
                                rtol=1e-6, atol=1e-6)
     # a feature map without a sparse form is the dense product itself
