@@ -73,10 +73,13 @@ def test_unwritable_out_exits_2(tmp_path, capsys):
     assert e.value.code == 2 and "cannot be written" in capsys.readouterr().err
 
 
+QUICK_EPOCHS = "3"  # enough for test_killed_run_resumes_to_the_same_metrics to kill a run after epoch 1
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
-    assert main(["--out", str(out), "--epochs", "1", *QUICK]) == 0
+    assert main(["--out", str(out), "--epochs", QUICK_EPOCHS, *QUICK]) == 0
     return out
 
 
@@ -84,12 +87,13 @@ def test_one_campaign_writes_its_results_figures_and_report(quick_run):
     out = quick_run
     d = out / "h-pgpe-small"
     with np.load(d / "metrics.npz") as m:
-        assert m["J"].shape == (2, 2) and m["L"].shape == (2, 2) and m["J"].dtype == np.float32
+        assert m["J"].shape == (2, 4) and m["L"].shape == (2, 4) and m["J"].dtype == np.float32
     s = json.loads((d / "summary.json").read_text())
-    assert s["experiments"] == 2 and s["epochs"] == 1 and s["preset"] == "thesis" and s["diverged"] == []
+    assert s["experiments"] == 2 and s["epochs"] == 3 and s["preset"] == "thesis" and s["diverged"] == []
     assert s["precision"] == "float32" and s["jax"] == jax.__version__ and s["jaxlib"] == jaxlib.__version__
     with np.load(d / "records.npz") as r:
-        assert r["trajectories"].shape == (1, 1, 5, 1251, 4) and r["fits/high"].shape == (2, 1, 4)
+        assert r["trajectories"].shape == (2, 1, 5, 1251, 4) and r["fits/high"].shape == (2, 3, 4)  # points 0 and 3; 3 fits
+        np.testing.assert_array_equal(r["trajectory_points"], [0, 3])
     assert not (out / ".checkpoints" / "h-pgpe-small").exists()  # removed once the campaign is written
     figs = {p.name for p in (out / "figures").iterdir()}
     for name in ("fig5_05_J_flat_vs_hierarchical.png", "fig5_08_J_hierarchical.png", "fig5_09_L_hierarchical.png",
@@ -106,7 +110,7 @@ def test_one_campaign_writes_its_results_figures_and_report(quick_run):
 
 def test_resume_keeps_a_finished_campaign(quick_run, capsys):
     before = (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes()
-    assert main(["--out", str(quick_run), "--epochs", "1", "--resume", *QUICK]) == 0
+    assert main(["--out", str(quick_run), "--epochs", QUICK_EPOCHS, "--resume", *QUICK]) == 0
     assert "already complete, kept" in capsys.readouterr().out
     assert (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes() == before
 
@@ -124,19 +128,19 @@ def test_resume_with_other_settings_is_refused_before_anything_runs(quick_run, c
 def test_resume_in_another_precision_is_refused_before_anything_runs(quick_run, capsys, x64):
     before = (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes()
     with pytest.raises(SystemExit) as e:
-        main(["--out", str(quick_run), "--epochs", "1", "--resume", *QUICK, "--precision", "float64"])
+        main(["--out", str(quick_run), "--epochs", QUICK_EPOCHS, "--resume", *QUICK, "--precision", "float64"])
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "computed in precision 'float32', not 'float64'" in err and len(err.strip().splitlines()) == 1
     assert (quick_run / "h-pgpe-small" / "metrics.npz").read_bytes() == before
 
 
-def test_killed_run_resumes_to_the_same_metrics(tmp_path, capsys):
-    """SIGKILL the script once its first epoch is checkpointed, resume, compare with an uninterrupted run."""
-    epochs = "8"  # the kill comes right after epoch 1's checkpoint: seven epochs left to resume
+def test_killed_run_resumes_to_the_same_metrics(quick_run, tmp_path, capsys):
+    """SIGKILL the script once its first epoch is checkpointed, resume, compare with the uninterrupted
+    ``quick_run`` (the killed process loads its program from the session's compilation cache)."""
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "scripts", "reproduce_thesis.py"), "--out",
-                             str(killed), "--epochs", epochs, *QUICK], stdout=subprocess.DEVNULL,
+                             str(killed), "--epochs", QUICK_EPOCHS, *QUICK], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     marker = killed / ".checkpoints" / "h-pgpe-small" / "epoch-0001.json"
     deadline = time.time() + 240
@@ -146,12 +150,10 @@ def test_killed_run_resumes_to_the_same_metrics(tmp_path, capsys):
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
     assert not (killed / "h-pgpe-small" / "metrics.npz").exists()
-    assert main(["--out", str(killed), "--epochs", epochs, "--resume", *QUICK]) == 0
-    assert "resumed after point" in capsys.readouterr().out
-    clean = tmp_path / "clean"
-    assert main(["--out", str(clean), "--epochs", epochs, *QUICK]) == 0
+    assert main(["--out", str(killed), "--epochs", QUICK_EPOCHS, "--resume", *QUICK]) == 0
+    assert "resumed after point 1" in capsys.readouterr().out
     for name in ("metrics.npz", "records.npz"):
-        assert (killed / "h-pgpe-small" / name).read_bytes() == (clean / "h-pgpe-small" / name).read_bytes()
+        assert (killed / "h-pgpe-small" / name).read_bytes() == (quick_run / "h-pgpe-small" / name).read_bytes()
 
 
 def synthetic(c, rng, n=6, epochs=25):
