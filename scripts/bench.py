@@ -12,8 +12,12 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
 * ``reps-eval`` / ``reps-learn`` — flat REPS (the learner with the most expensive fit);
 * ``graph-learn-2dev`` — the ``graph-learn`` case with its 100 experiments spread over 2 devices
   (:mod:`hrljax.engine.devices`; every other case runs on one);
-* ``pgpe-learn`` — flat PGPE learning in float64: the like-for-like figure against mushroom-rl,
-  the numpy library the thesis's code ran on;
+* ``pgpe-learn`` — flat PGPE learning in float64, lock-step (``Runner.learn``);
+* ``pgpe-schedule`` / ``pgpe-schedule-2dev`` — the same learner on the per-lane schedule, the way
+  the command lines run experiments (one protocol epoch: ``--episodes`` learning episodes between
+  two evaluations of :data:`SCHEDULE_EVAL_EPISODES`), on one and on 2 devices: the like-for-like
+  figures against mushroom-rl, the numpy library the thesis's code ran on, whose runs never wait
+  for another experiment;
 * ``host-loop`` / ``host-loop-2dev`` — no hrljax at all: a compute-bound JAX loop (each lane
   iterates ``x <- sin(x) * 1.0001`` on 8 float32 numbers) on one device, and the same lanes cut in
   two halves run on 2 devices in two threads, the way ``graph-learn-2dev`` runs. Their ratio is
@@ -36,7 +40,8 @@ steps actually executed (finished lanes excluded) per second: ``lane_steps_per_s
 round (noise only ever slows a run down) and ``mean_lane_steps_per_s`` over all rounds. A ratio
 ``a / b`` is given twice: from the two best rounds (``ratios``), and as the median over rounds of
 the two cases' rates in the same round (``paired_ratios``: the same seed, seconds apart, so a
-lucky or unlucky stretch of the machine touches both; the steadier figure on a shared machine). ``efficiency`` is the share of lane-cycles in which a lane was still
+lucky or unlucky stretch of the machine touches both; the steadier figure on a shared machine).
+``efficiency`` (lock-step cases only) is the share of lane-cycles in which a lane was still
 running: a lock-step run lasts as long as its slowest experiment.
 
 All cases are compiled in this one process, under the XLA options ``import hrljax`` sets
@@ -66,10 +71,14 @@ from hrljax import Runner, compile_diagram  # noqa: E402
 from hrljax.experiments import experiment  # noqa: E402
 
 CASES = ("graph-eval", "graph-learn", "graph-learn-f64", "graph-learn-mixed", "graph-learn-2dev", "fused-eval",
-         "reps-eval", "reps-learn", "pgpe-learn", "host-loop", "host-loop-2dev")
-PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed", "pgpe-learn": "float64"}  # others: float32
-ALGORITHM = {"reps-eval": "reps", "reps-learn": "reps", "pgpe-learn": "pgpe"}  # others: h-pgpe
-DEVICES = {"graph-learn-2dev": 2, "host-loop-2dev": 2}  # others: one device
+         "reps-eval", "reps-learn", "pgpe-learn", "pgpe-schedule", "pgpe-schedule-2dev", "host-loop", "host-loop-2dev")
+PRECISION = {"graph-learn-f64": "float64", "graph-learn-mixed": "mixed", "pgpe-learn": "float64",
+             "pgpe-schedule": "float64", "pgpe-schedule-2dev": "float64"}  # others: float32
+ALGORITHM = {"reps-eval": "reps", "reps-learn": "reps", "pgpe-learn": "pgpe", "pgpe-schedule": "pgpe",
+             "pgpe-schedule-2dev": "pgpe"}  # others: h-pgpe
+DEVICES = {"graph-learn-2dev": 2, "host-loop-2dev": 2, "pgpe-schedule-2dev": 2}  # others: one device
+SCHEDULE = ("pgpe-schedule", "pgpe-schedule-2dev")  # the cases on the per-lane schedule
+SCHEDULE_EVAL_EPISODES = 5  # evaluation episodes before and after the learning run of a schedule case
 HOST_LOOP_STEPS = 200_000  # iterations per lane of the host-loop cases (~0.3 s for 100 lanes on one core)
 SCALING_EPISODES = (20, 5)  # learning, evaluation episodes of the scaling table's epoch
 SCALING_RUNS = 3  # timed runs of each scaling point after the first (which compiles)
@@ -90,6 +99,36 @@ def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int,
         _, m = fn(state, n_episodes)
         jax.block_until_ready(m)
         return time.perf_counter() - t0, np.asarray(m.lane_steps).astype(int)
+
+    return compile_s, run
+
+
+def schedule_case(algorithm: str, n_experiments: int, n_episodes: int, precision: str, devices=None):
+    """``(compile_s, run(seed) -> (seconds, lane steps [experiments]))`` for one protocol epoch
+    (evaluation, ``n_episodes`` learning episodes, evaluation) on the per-lane schedule.
+    ``compile_s`` is the time of the two warm-up runs, which compile every program a run uses."""
+    from hrljax.protocol import run_protocol
+
+    exp = experiment(algorithm, "small")
+    compiled = compile_diagram(exp.diagram, exp.env, precision=precision)
+    runner = Runner(compiled, n_experiments, devices=devices)
+
+    def protocol():
+        return run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=n_episodes,
+                            eval_episodes=SCHEDULE_EVAL_EPISODES, seed=runner.seed, runner=runner, progress=False)
+
+    t0 = time.perf_counter()
+    protocol()  # compiles the full batch's program and, in the background, the smaller batches' ...
+    for schedule in runner.schedules.values():
+        schedule.finish_compiling()
+    protocol()  # ... and the moves of a tail into them (small programs, compiled on first use)
+    compile_s = time.perf_counter() - t0
+
+    def run(seed: int):
+        runner.seed = seed
+        t0 = time.perf_counter()
+        res = protocol()
+        return time.perf_counter() - t0, np.asarray(res.steps).astype(int)
 
     return compile_s, run
 
@@ -204,7 +243,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of the cases")
     ap.add_argument("--devices", type=int, default=None, metavar="N",
                     help="CPU host devices to make before JAX starts (default: the usable cores, at least 2 when "
-                    "graph-learn-2dev or host-loop-2dev is asked); the scaling table runs on min(N, experiments)")
+                    "a -2dev case is asked); the scaling table runs on min(N, experiments)")
     ap.add_argument("--scaling", default="", metavar="LIST",
                     help="numbers of experiments for the scaling table, e.g. 1,100,1000,10000 (default: none)")
     ap.add_argument("--scaling-point", type=int, default=None, help=argparse.SUPPRESS)
@@ -241,6 +280,8 @@ def main(argv=None) -> int:
             runs[case] = fused_case(args.experiments, args.episodes)
         elif case.startswith("host-loop"):
             runs[case] = host_loop_case(args.experiments, DEVICES.get(case, 1))
+        elif case in SCHEDULE:
+            runs[case] = schedule_case(ALGORITHM[case], args.experiments, args.episodes, PRECISION[case], DEVICES.get(case))
         else:
             runs[case] = graph_case(ALGORITHM.get(case, "h-pgpe"), "-learn" in case, args.experiments, args.episodes,
                                     PRECISION.get(case, "float32"), DEVICES.get(case))
@@ -262,17 +303,20 @@ def main(argv=None) -> int:
         s = stats[case]
         results[case] = {"lane_steps_per_s": s["best"], "mean_lane_steps_per_s": s["lane_steps"] / s["run_s"],
                          "compile_s": runs[case][0], "lane_steps": s["lane_steps"], "run_s": s["run_s"],
-                         "repetitions": s["rounds"], "efficiency": s["lane_steps"] / s["lane_cycles"],
+                         "repetitions": s["rounds"],
+                         "efficiency": None if case in SCHEDULE else s["lane_steps"] / s["lane_cycles"],
                          "precision": PRECISION.get(case, "float32"), "devices": DEVICES.get(case, 1),
                          "algorithm": ALGORITHM.get(case, "fused" if case == "fused-eval" else
                                                     "none" if case.startswith("host-loop") else "h-pgpe")}
         r = results[case]
         print(f"{case:16s} {r['lane_steps_per_s']:>12,.0f} lane-steps/s (best; mean {r['mean_lane_steps_per_s']:>12,.0f})"
-              f"   compile {r['compile_s']:6.2f} s   efficiency {r['efficiency']:.2f}   "
+              f"   compile {r['compile_s']:6.2f} s   "
+              f"{'per-lane schedule' if r['efficiency'] is None else 'efficiency %.2f' % r['efficiency']}   "
               f"({r['lane_steps']:,} steps in {r['run_s']:.2f} s, {r['repetitions']} runs)", flush=True)
     ratios, paired = {}, {}
     for a, b in (("graph-eval", "fused-eval"), ("graph-learn", "graph-eval"), ("graph-learn-f64", "graph-learn"), ("graph-learn-mixed", "graph-learn"),
-                 ("reps-learn", "reps-eval"), ("graph-learn-2dev", "graph-learn"), ("host-loop-2dev", "host-loop")):
+                 ("reps-learn", "reps-eval"), ("graph-learn-2dev", "graph-learn"), ("host-loop-2dev", "host-loop"),
+                 ("pgpe-schedule", "pgpe-learn"), ("pgpe-schedule-2dev", "pgpe-schedule")):
         if a in results and b in results:
             ratios[f"{a} / {b}"] = results[a]["lane_steps_per_s"] / results[b]["lane_steps_per_s"]
             paired[f"{a} / {b}"] = float(np.median(np.divide(stats[a]["rates"], stats[b]["rates"])))

@@ -148,3 +148,15 @@ def test_big_batches_shrink_by_quarters_and_wait_fewer_cycles(setup):
     assert sched._grace(16, 100) == READY_GRACE_CYCLES
     assert sched._grace(16, 5000) == READY_GRACE_CYCLES * 100 // 5000  # the same lane-cycles
     assert sched._grace(2, 5000) == sched.grace_cycles * 100 // 5000  # not compiled: the long grace, scaled
+
+
+def test_finish_compiling_waits_for_the_background_programs(setup):
+    from concurrent.futures import Future
+
+    _, runner = setup
+    sched = ScheduleRunner(runner.compiled, Plan(1, 2, 1), N, RECORD)
+    done = Future()
+    sched._pending[2] = done
+    done.set_result("the 2-lane program")
+    assert sched.finish_compiling() >= 0.0
+    assert sched._programs == {2: "the 2-lane program"} and not sched._pending  # used as if compiled in the foreground

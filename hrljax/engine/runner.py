@@ -312,6 +312,15 @@ class ScheduleRunner:
             pool.shutdown(wait=False)
         return self.compile_s - before
 
+    def finish_compiling(self) -> float:
+        """Wait for the smaller batches' programs that :meth:`compile` started compiling in the
+        background; returns the seconds waited (a benchmark calls it before timing a run, so
+        that no timed run waits for a compiler)."""
+        t0 = time.perf_counter()
+        for size in list(self._pending):
+            self._programs[size] = self._pending.pop(size).result()
+        return time.perf_counter() - t0
+
     def _call(self, carry, stop, min_active, max_cycles) -> Carry:
         episodes = (self._count(self.plan.learn_episodes), self._count(self.plan.eval_episodes))
         out = self._program(carry)(carry, self._count(stop), self._count(min_active), self._count(max_cycles), episodes)
@@ -426,6 +435,12 @@ class DeviceSchedules:
         before = self.compile_s
         in_parallel([lambda s=s, c=c: s.compile(c) for s, c in zip(self.schedules, carry)])
         return self.compile_s - before
+
+    def finish_compiling(self) -> float:
+        t0 = time.perf_counter()
+        for s in self.schedules:
+            s.finish_compiling()
+        return time.perf_counter() - t0
 
     def run_to(self, carry: list, point: int) -> list:
         if self.on_progress is not None:
