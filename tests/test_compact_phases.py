@@ -7,11 +7,13 @@ from hrljax import Runner, compile_diagram
 from hrljax.experiments.flat import flat
 
 
-def _learn(monkeypatch, compact: bool):
+def _learn(monkeypatch, compact: bool, algorithm: str = "gpomdp"):
+    """Flat GPOMDP's episode reset writes a few values per lane (a compact phase in a big batch);
+    flat PGPE's draws a 150-D theta, which goes lane by lane in a batch of any size."""
     if compact:  # a 12-lane batch counts as big: 2..4 lanes needing a reset run as a block
         monkeypatch.setattr(speed, "COMPACT_MIN_BATCH", 8)
         monkeypatch.setattr(speed, "COMPACT_LANES", 4)
-    exp = flat("pgpe", "small", n_episodes_per_fit=3, precision="float32")
+    exp = flat(algorithm, "small", n_episodes_per_fit=3, precision="float32")
     runner = Runner(compile_diagram(exp.diagram, exp.env, precision="float32"), 12, seed=3)
     state, metrics = runner.learn(runner.init(), 7)
     return [np.asarray(x) for x in jax.tree_util.tree_leaves((state, metrics))]

@@ -128,7 +128,7 @@ def append_rows(history, count, fitted, index=()):
     return history, count + hit.astype(count.dtype)
 
 
-DENSE_MAX_ELEMENTS = 64  # a rare phase writing at most this many values per lane runs densely
+DENSE_MAX_ELEMENTS = 64  # a rare phase writing at most this many values per lane runs densely (or compact); more: lane by lane
 COMPACT_LANES = 32  # in a batch of at least COMPACT_MIN_BATCH lanes, up to this many are computed as a block
 COMPACT_MIN_BATCH = 256
 
@@ -162,15 +162,18 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
     the leaves ``fn`` writes through it (the others are read, never copied), one of two ways:
 
     * *lane by lane*: a ``while_loop`` visits the lanes ``which``, so the cost is that of the few
-      lanes that need it. Always so when ``fn`` writes more than :data:`DENSE_MAX_ELEMENTS`
-      values per lane (e.g. drawing a 150-dimensional theta), else when one lane needs it.
+      lanes that need it. Always so, in a batch of any size, when ``fn`` writes more than
+      :data:`DENSE_MAX_ELEMENTS` values per lane (e.g. drawing a 150-dimensional theta), else
+      when one lane needs it. (A block of 32 lanes of which a few needed such a phase cost more
+      than visiting those few: flat PGPE learning, float64, 463 -> 253 ns per lane-cycle at 300
+      lanes, 674 -> 389 at 10 000.)
     * *dense*, when two or more lanes need a phase that writes little: ``fn`` for every lane at
       once, kept where ``which`` (about the cost of two visits). Either way the result leaves
       the ``cond`` computed once: fused into every consumer instead, XLA would recompute a
       random draw in each.
     * *compact*, in a batch of :data:`COMPACT_MIN_BATCH` lanes or more, when between two and
-      :func:`compact_lanes` lanes need it: those lanes are gathered into a block, ``fn`` runs
-      on the block and the rows are written back. In a big batch some lane needs a reset in
+      :func:`compact_lanes` lanes need a phase that writes little: those lanes are gathered into
+      a block, ``fn`` runs on the block and the rows are written back. In a big batch some lane needs a reset in
       nearly every cycle; dense, that would cost a reset of every lane per cycle (a
       10 000-lane run computed its rare phases for all lanes in every cycle).
 
@@ -219,12 +222,11 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
 
     unchanged = lambda _: written(small)  # noqa: E731
     n = jnp.sum(which.astype(index_dtype()))
-    if which.shape[0] >= COMPACT_MIN_BATCH:  # none / one / a block of up to block_size / every lane
-        mode = jnp.where(n <= 1, n, jnp.where(n <= block_size, 2, 3))
-        out = jax.lax.switch(mode, (unchanged, lane_by_lane, compact, every_lane if per_lane <= DENSE_MAX_ELEMENTS
-                                    else lane_by_lane), None)
-    elif per_lane > DENSE_MAX_ELEMENTS:
+    if per_lane > DENSE_MAX_ELEMENTS:  # only the lanes that need it, whatever the batch
         out = jax.lax.cond(jnp.any(which), lane_by_lane, unchanged, None)
+    elif which.shape[0] >= COMPACT_MIN_BATCH:  # none / one / a block of up to block_size / every lane
+        mode = jnp.where(n <= 1, n, jnp.where(n <= block_size, 2, 3))
+        out = jax.lax.switch(mode, (unchanged, lane_by_lane, compact, every_lane), None)
     else:  # one lane: visit it; more: all at once (computing every lane costs about two visits)
         out = jax.lax.switch(jnp.minimum(n, 2), (unchanged, lane_by_lane, every_lane), None)
     out = iter(out)
