@@ -437,6 +437,7 @@ class DeviceSchedules:
         return self.compile_s - before
 
     def finish_compiling(self) -> float:
+        """:meth:`ScheduleRunner.finish_compiling` on every device; returns the seconds waited."""
         t0 = time.perf_counter()
         for s in self.schedules:
             s.finish_compiling()

@@ -173,9 +173,9 @@ def _where(lanes: LaneState, which, fn) -> LaneState:
       random draw in each.
     * *compact*, in a batch of :data:`COMPACT_MIN_BATCH` lanes or more, when between two and
       :func:`compact_lanes` lanes need a phase that writes little: those lanes are gathered into
-      a block, ``fn`` runs on the block and the rows are written back. In a big batch some lane needs a reset in
-      nearly every cycle; dense, that would cost a reset of every lane per cycle (a
-      10 000-lane run computed its rare phases for all lanes in every cycle).
+      a block, ``fn`` runs on the block and the rows are written back. In a big batch some lane
+      needs a reset in nearly every cycle; dense, that would cost a reset of every lane per cycle
+      (a 10 000-lane run computed its rare phases for all lanes in every cycle).
 
     Measured on 100 lanes of H-PGPE evaluation: 26.5 (always lane by lane) / 17.6 (always
     dense) / 17.5 us per cycle on the small domain, 23.3 / 24.5 / 21.1 on the regular one, whose
