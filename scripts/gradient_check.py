@@ -13,7 +13,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hrljax.experiments.arguments import OneLineParser  # noqa: E402
+from hrljax.experiments.arguments import OneLineParser, run_command  # noqa: E402
 
 
 def main(argv):
@@ -44,4 +44,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(run_command(main, sys.argv[1:]))

@@ -1,8 +1,26 @@
-"""Command-line arguments the project's way: a bad one exits with status 2 and one line on stderr."""
+"""Command lines the project's way: a bad argument exits with status 2 and one line on stderr; a
+closed standard output (``... | head``) ends the script quietly, as it ends ``cat``."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import Callable, Optional, Sequence
+
+BROKEN_PIPE_STATUS = 141  # 128 + SIGPIPE: what a shell reports for a program killed by a closed pipe
+
+
+def run_command(main: Callable[[Optional[Sequence[str]]], int], argv: Optional[Sequence[str]] = None) -> int:
+    """``main(argv)``'s exit status; if its standard output is closed by the reader (``| head``),
+    :data:`BROKEN_PIPE_STATUS` and no traceback. The script stops at its next write, like a
+    program killed by ``SIGPIPE``: a campaign left unfinished resumes with ``--resume``."""
+    try:
+        status = main(argv)
+        sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the interpreter's own flush at exit
+        return BROKEN_PIPE_STATUS
 
 
 class OneLineParser(argparse.ArgumentParser):
