@@ -27,9 +27,9 @@ Cases (100 experiments by default, H-PGPE on the small ship-steering domain unle
 ``--scaling 1,100,1000,10000`` adds a scaling table: ``graph-learn`` on the per-lane schedule
 (one protocol epoch: evaluation, learning run, evaluation) at each number of experiments, each
 point in a fresh subprocess so that its peak memory (``peak_rss_mb``) is its own, on
-``min(--devices, experiments)`` devices; the rate is the best of the three runs after the first
-(their programs compiled; ``mean_lane_steps_per_s`` their mean), ``compile_s`` and
-``first_run_s`` the first's. Big batches are noisy on a VM: memory a process frees and takes
+``min(--devices, experiments)`` devices; the rate is the best of three runs after two warm-up
+runs that compile every program (``mean_lane_steps_per_s`` their mean; ``compile_s`` the seconds
+the warm-up waited for compilers, ``warm_up_s`` its wall time). Big batches are noisy on a VM: memory a process frees and takes
 again may have to be faulted in again (measured here: 1.7 s per GB the first time, 0.16 s after).
 
 Every case is compiled first (compile time measured separately). Then the cases are run in
@@ -81,7 +81,7 @@ SCHEDULE = ("pgpe-schedule", "pgpe-schedule-2dev")  # the cases on the per-lane 
 SCHEDULE_EVAL_EPISODES = 5  # evaluation episodes before and after the learning run of a schedule case
 HOST_LOOP_STEPS = 200_000  # iterations per lane of the host-loop cases (~0.3 s for 100 lanes on one core)
 SCALING_EPISODES = (20, 5)  # learning, evaluation episodes of the scaling table's epoch
-SCALING_RUNS = 3  # timed runs of each scaling point after the first (which compiles)
+SCALING_RUNS = 3  # timed runs of each scaling point after the warm-up
 
 
 def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int, precision: str = "float32",
@@ -103,10 +103,12 @@ def graph_case(algorithm: str, learn: bool, n_experiments: int, n_episodes: int,
     return compile_s, run
 
 
-def schedule_case(algorithm: str, n_experiments: int, n_episodes: int, precision: str, devices=None):
+def schedule_case(algorithm: str, n_experiments: int, n_episodes: int, precision: str, devices=None,
+                  eval_episodes: int = SCHEDULE_EVAL_EPISODES):
     """``(compile_s, run(seed) -> (seconds, lane steps [experiments]))`` for one protocol epoch
-    (evaluation, ``n_episodes`` learning episodes, evaluation) on the per-lane schedule.
-    ``compile_s`` is the time of the two warm-up runs, which compile every program a run uses."""
+    (evaluation, ``n_episodes`` learning episodes, evaluation) on the per-lane schedule, after two
+    warm-up runs that compile every program a run uses; ``compile_s`` is the seconds the first one
+    waited for compilers."""
     from hrljax.protocol import run_protocol
 
     exp = experiment(algorithm, "small")
@@ -115,14 +117,12 @@ def schedule_case(algorithm: str, n_experiments: int, n_episodes: int, precision
 
     def protocol():
         return run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=n_episodes,
-                            eval_episodes=SCHEDULE_EVAL_EPISODES, seed=runner.seed, runner=runner, progress=False)
+                            eval_episodes=eval_episodes, seed=runner.seed, runner=runner, progress=False)
 
-    t0 = time.perf_counter()
-    protocol()  # compiles the full batch's program and, in the background, the smaller batches' ...
+    compile_s = protocol().compile_s  # the full batch's program and, in the background, the smaller batches' ...
     for schedule in runner.schedules.values():
-        schedule.finish_compiling()
+        compile_s += schedule.finish_compiling()
     protocol()  # ... and the moves of a tail into them (small programs, compiled on first use)
-    compile_s = time.perf_counter() - t0
 
     def run(seed: int):
         runner.seed = seed
@@ -181,30 +181,22 @@ def host_loop_case(n_experiments: int, devices: int):
 
 def scaling_point(n_experiments: int, devices: int) -> dict:
     """One point of the scaling table, in this process: H-PGPE (float32) on the per-lane schedule,
-    one protocol epoch, ``n_experiments`` experiments on ``devices`` devices."""
+    one protocol epoch (:func:`schedule_case`), ``n_experiments`` experiments on ``devices`` devices."""
     import resource
 
-    from hrljax.protocol import run_protocol
-
-    exp = experiment("h-pgpe", "small")
-    compiled = compile_diagram(exp.diagram, exp.env, precision="float32")
-    runner = Runner(compiled, n_experiments, devices=devices)
     learn, evaluate = SCALING_EPISODES
     t0 = time.perf_counter()
-    first_compile_s = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn,
-                                   eval_episodes=evaluate, runner=runner, progress=False).compile_s
-    first_s = time.perf_counter() - t0
-    runs = []  # the same run again, its programs compiled: the rate (the best of SCALING_RUNS)
+    compile_s, run = schedule_case("h-pgpe", n_experiments, learn, "float32", devices,
+                                   eval_episodes=evaluate)
+    warm_up_s = time.perf_counter() - t0
+    runs, steps = [], None  # the same run again (seed 0), every program compiled: the rate is the best
     for _ in range(SCALING_RUNS):
-        t0 = time.perf_counter()
-        lane_steps = run_protocol(compiled, n_experiments=n_experiments, epochs=1, learn_episodes=learn,
-                                  eval_episodes=evaluate, runner=runner, progress=False).lane_steps
-        runs.append(time.perf_counter() - t0)
-    run_s = min(runs)
+        dt, steps = run(0)
+        runs.append(dt)
+    lane_steps, run_s = int(steps.sum()), min(runs)
     return {"experiments": n_experiments, "devices": devices, "lane_steps": lane_steps,
             "lane_steps_per_s": lane_steps / run_s, "mean_lane_steps_per_s": lane_steps / float(np.mean(runs)),
-            "run_s": run_s, "runs_s": runs, "compile_s": first_compile_s,
-            "first_run_s": first_s,
+            "run_s": run_s, "runs_s": runs, "compile_s": compile_s, "warm_up_s": warm_up_s,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
