@@ -1,5 +1,6 @@
 """Row writes into fixed-capacity buffers: ``buf[i] = row``, ``table[idx] += values`` and
-``buf[i_k, j_k, ...] = values_k``.
+``buf[i_k, j_k, ...] = values_k``; and row reads from one lane of a batch of buffers, in place
+(:class:`LaneRows`).
 
 All drop a write whose index is past the end, like ``x.at[...].set(..., mode="drop")`` /
 ``.add``, and give the same bits (hrljax never passes negative indices, which ``.at`` would
@@ -13,6 +14,8 @@ count from the end). Which ops they lower to depends on :data:`hrljax._xla_flags
   launch its own kernels.
 """
 from __future__ import annotations
+
+from typing import NamedTuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -83,3 +86,35 @@ def set_rows(buf: jax.Array, index: tuple, values: jax.Array) -> jax.Array:
         values = jnp.asarray(values, buf.dtype)
         return jax.lax.fori_loop(0, n, lambda k, b: _update(b, tuple(i[k] for i in index), values[k], add=False), buf)
     return buf.at[index].set(values, mode="drop")
+
+
+class LaneRows(NamedTuple):
+    """Lane ``lane`` of a batch of buffers ``batch`` ``[lanes, capacity, ...]``, read in place.
+
+    What a fit visiting one lane of a batch reads its dataset from: slicing the lane out of the
+    batch copies the whole buffer (a flat agent's 200 000 rows, 19 MB, at every fit), reading
+    rows through the view (:func:`read_rows`) copies only the rows read.
+    """
+
+    batch: jax.Array
+    lane: jax.Array
+
+
+Rows = Union[jax.Array, LaneRows]
+
+
+def read_rows(buf: Rows, start, size: int) -> jax.Array:
+    """Rows ``[start, start + size)`` of ``buf`` (an array ``[capacity, ...]`` or a
+    :class:`LaneRows`); ``start`` may be traced, ``size`` is static."""
+    if not isinstance(buf, LaneRows):
+        return jax.lax.dynamic_slice_in_dim(buf, start, size)
+    start = jnp.asarray(start, index_dtype())
+    zero = jnp.zeros((), index_dtype())
+    at = (jnp.asarray(buf.lane, index_dtype()), start) + (zero,) * (buf.batch.ndim - 2)
+    return jax.lax.dynamic_slice(buf.batch, at, (1, size) + buf.batch.shape[2:])[0]
+
+
+def whole(buf: Rows) -> jax.Array:
+    """``buf`` as an array: a :class:`LaneRows` is sliced out of its batch (a copy, where it is used)."""
+    return buf.batch[buf.lane] if isinstance(buf, LaneRows) else buf
+

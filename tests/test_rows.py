@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hrljax import _xla_flags
-from hrljax.rows import _add_rows_loop, _set_row_loop, _update, add_rows, set_row, set_rows
+from hrljax.rows import LaneRows, _add_rows_loop, _set_row_loop, _update, add_rows, read_rows, set_row, set_rows, whole
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -19,6 +19,18 @@ def _data():
     buf = jax.random.normal(k1, (3, 5, 4))  # [lanes, capacity, width]
     rows = jax.random.normal(k2, (3, 4))
     return buf, rows
+
+
+def test_a_lane_view_reads_the_lanes_rows():
+    buf, _ = _data()
+    read = jax.jit(lambda b, lane, start: read_rows(LaneRows(b, lane), start, 2))
+    for lane in range(3):
+        for start in (0, 2, 3):
+            np.testing.assert_array_equal(read(buf, lane, start), buf[lane, start:start + 2])
+        np.testing.assert_array_equal(whole(LaneRows(buf, jnp.int32(lane))), buf[lane])
+    np.testing.assert_array_equal(read_rows(buf[1], 3, 2), buf[1, 3:5])  # a plain array: its own rows
+    plain = buf[1]
+    assert whole(plain) is plain
 
 
 @pytest.mark.parametrize("i", [0, 3, 4, 5, 7])

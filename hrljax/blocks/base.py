@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from hrljax.precision import real_dtype
+from hrljax.rows import LaneRows
 
 Array = jax.Array
 PyTree = Any
@@ -98,11 +99,15 @@ class FitPhase(NamedTuple):
     ``due(state) -> bool``; ``fit(state) -> state`` must leave every :class:`Buffers` unchanged.
     ``batched``: fit all experiments at once (vmapped, masked) instead of visiting the due ones
     one at a time — right for cheap fits that are due almost every cycle (e.g. one-step TD).
+    ``views``: ``fit`` reads its :class:`Buffers` through :func:`hrljax.rows.read_rows` /
+    :func:`hrljax.rows.whole`, so that visiting one experiment of a batch may give it
+    :class:`~hrljax.rows.LaneRows` views of the batch's buffers instead of copies of its own.
     """
 
     due: Callable[[PyTree], Array]
     fit: Callable[[PyTree], PyTree]
     batched: bool = False
+    views: bool = False
 
 
 class SparsePhase(NamedTuple):
@@ -218,6 +223,14 @@ def strip_data(tree: PyTree) -> PyTree:
 def restore_data(small: PyTree, full: PyTree) -> PyTree:
     """Inverse of :func:`strip_data`: put ``full``'s :class:`Buffers` back into ``small``."""
     return jax.tree_util.tree_map(lambda s, f: f if _is_buffers(s) else s, small, full, is_leaf=_is_buffers)
+
+
+def lane_views(batch: PyTree, lane: Array) -> PyTree:
+    """``batch`` (leaves ``[lanes, ...]``) with every array of its :class:`Buffers` replaced by the
+    :class:`~hrljax.rows.LaneRows` view of lane ``lane``: what :func:`restore_data` puts into
+    one lane's state for a fit that reads its buffers in place (``FitPhase.views``)."""
+    return jax.tree_util.tree_map(lambda b: Buffers(tuple(LaneRows(x, lane) for x in b)) if _is_buffers(b) else b,
+                                  batch, is_leaf=_is_buffers)
 
 
 def mask_inactive(active: Array, new: PyTree, old: PyTree) -> PyTree:

@@ -31,7 +31,7 @@ from hrljax.blocks.base import Block, Buffers, FitPhase, SparsePhase, flat_input
 from hrljax.errors import ControlBlockError
 from hrljax.learners.base import Dataset, EpisodeTable, Learner, learned_params, pack_step, unpack_steps
 from hrljax.precision import compute_dtype, index_dtype, real_dtype
-from hrljax.rows import set_row
+from hrljax.rows import set_row, whole
 
 
 class ControlCore(NamedTuple):
@@ -137,7 +137,7 @@ def control_block(
         due=_due,
         fit=fit,
         act=act,
-        phases=(step, FitPhase(_due, fit, by_steps and n_steps_per_fit <= BATCHED_FIT_MAX_STEPS),
+        phases=(step, FitPhase(_due, fit, by_steps and n_steps_per_fit <= BATCHED_FIT_MAX_STEPS, views=True),
                 SparsePhase(_restarts, partial(_restart, cfg)), SparsePhase(_recorded, act)),
         n_keys=2,  # one for the action, one for the episode start
         dataset=partial(_dataset, cfg),
@@ -268,12 +268,13 @@ def _dataset(cfg: ControlSettings, state) -> Dataset:
 
     ``Block.dataset`` is this function with the block's settings bound: ``block.dataset(state)``."""
     c = state.core
-    rows, table = state.data
+    rows, table = state.data  # arrays, or in a fit of one lane of a batch LaneRows views (hrljax.rows)
+    table = whole(table)
     one = cfg.learner.episode_info(c.learner)
     flat, unravel = ravel_pytree(one)
     info = jax.vmap(lambda x: unravel(x.astype(flat.dtype)))(table[:, 1:]) if flat.size else one
     ds = c.s_pending.shape[0]
-    steps = unpack_steps(rows, ds, c.a_pending.shape, c.a_pending.dtype)._replace(packed=rows)
+    steps = unpack_steps(whole(rows), ds, c.a_pending.shape, c.a_pending.dtype)._replace(packed=rows)
     return Dataset(steps, c.n_rows, EpisodeTable(J=table[:, 0], info=info), c.ep_count)
 
 

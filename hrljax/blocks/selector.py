@@ -323,7 +323,7 @@ def _lane_phase(sel: SelectorLists, l: int, j: int, b: Block, fn, with_reset: bo
 
 def _fit_phase(l: int, b: Block, fp: FitPhase) -> FitPhase:
     """Inner fit phase ``fp`` of block ``b`` as a selector phase: due only where list ``l`` was called."""
-    return FitPhase(partial(_inner_due, l, b.name, fp.due), partial(_inner_fit, b.name, fp.fit), fp.batched)
+    return FitPhase(partial(_inner_due, l, b.name, fp.due), partial(_inner_fit, b.name, fp.fit), fp.batched, fp.views)
 
 
 def _inner_due(l: int, block: str, due, state):

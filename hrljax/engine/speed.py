@@ -26,7 +26,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from hrljax.blocks.base import mask_inactive, restore_data, select_tree, strip_data
+from hrljax.blocks.base import lane_views, mask_inactive, restore_data, select_tree, strip_data
 from hrljax.compile import LaneState
 from hrljax.precision import compute_dtype, index_dtype
 from hrljax.rows import set_rows
@@ -100,7 +100,10 @@ def fit_due(lanes: LaneState, name: str, phase, row=None):
 
     def fit_one(i, carry):
         small, out = carry
-        lane = jax.tree_util.tree_map(lambda x: x[i], bs)
+        if phase.views:  # the fit reads lane i's buffers in place (slicing one out copies it)
+            lane = restore_data(jax.tree_util.tree_map(lambda x: x[i], strip_data(bs)), lane_views(bs, i))
+        else:
+            lane = jax.tree_util.tree_map(lambda x: x[i], bs)
         new = phase.fit(lane)
         # the data buffers (read-only here) stay out of the loop and cond carries, which would
         # otherwise copy them

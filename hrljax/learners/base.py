@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from hrljax.precision import cast_floats, compute_dtype, index_dtype, real_dtype
+from hrljax.rows import Rows, read_rows
 
 Array = jax.Array
 PyTree = Any
@@ -38,7 +39,9 @@ class StepBuffer(NamedTuple):
     ``packed``: the same rows as a control block stores them, one vector
     ``[s, a, r, s', absorbing, last]`` per row (:func:`pack_step`), or None. A fit that reads the
     buffer a chunk at a time (:func:`step_rows`) then slices only the chunk's rows out of it,
-    instead of the whole capacity's columns (a flat agent's 200 000 rows: 10 MB per fit).
+    instead of the whole capacity's columns (a flat agent's 200 000 rows: 10 MB per fit). In a
+    fit of one lane of a batch, ``packed`` is a :class:`~hrljax.rows.LaneRows` view of the
+    batch's buffer, and the other fields are read from the lane only where a fit uses them.
     """
 
     s: Array  # [C, ds] real dtype
@@ -47,7 +50,7 @@ class StepBuffer(NamedTuple):
     s_next: Array  # [C, ds] real dtype
     absorbing: Array  # [C] bool
     last: Array  # [C] bool
-    packed: Optional[Array] = None  # [C, 2 ds + da + 3]: the rows packed (pack_step), when stored so
+    packed: Optional[Rows] = None  # [C, 2 ds + da + 3]: the rows packed (pack_step), when stored so
 
 
 def pack_step(s, a, r, s_next, absorbing, last) -> Array:
@@ -76,7 +79,7 @@ def step_rows(steps: StepBuffer, start: Array, size: int) -> StepBuffer:
     values either way."""
     if steps.packed is None:
         return StepBuffer(*(jax.lax.dynamic_slice_in_dim(x, start, size) for x in steps[:6]))
-    rows = jax.lax.dynamic_slice_in_dim(steps.packed, start, size)
+    rows = read_rows(steps.packed, start, size).astype(steps.s.dtype)  # packed rows keep their dtype
     return unpack_steps(rows, steps.s.shape[1], steps.a.shape[1:], steps.a.dtype)
 
 
@@ -187,8 +190,11 @@ def _finite_ratio_jvp(primals, tangents):
 def compute_dataset(dataset: Dataset) -> Dataset:
     """``dataset`` with every floating field (``steps.s, a, r, s_next``, ``episodes.J`` and
     ``info``) cast to the compute dtype, what a ``fit`` computes from (booleans, counters and
-    discrete actions unchanged)."""
-    return cast_floats(dataset, compute_dtype())
+    discrete actions unchanged). ``steps.packed`` keeps the dtype it is stored in (a cast of a
+    batch's buffer would copy it): :func:`step_rows` casts the rows it reads."""
+    packed = dataset.steps.packed
+    cast = cast_floats(dataset._replace(steps=dataset.steps._replace(packed=None)), compute_dtype())
+    return cast._replace(steps=cast.steps._replace(packed=packed))
 
 
 def policy_params(params: PyTree) -> PyTree:
