@@ -28,6 +28,7 @@ from hrljax.blocks.selector import is_index_spec
 from hrljax.diagram import Diagram
 from hrljax.envs.base import Environment
 from hrljax.envs.contract import check_action, check_env
+from hrljax import keys
 from hrljax.errors import ActionShapeError, DiagramError, SelectorError, ShapeError
 from hrljax.precision import FLOAT32, Precision, PrecisionLike, cast_floats, get_precision, index_dtype, real_dtype, use, within
 
@@ -276,7 +277,7 @@ def _check_rewards_and_action(diagram: Diagram, env: Environment, sink: str, out
 
 
 def _slot_key(cycle_key, slot):
-    return jax.random.fold_in(cycle_key, slot)
+    return keys.fold_in(cycle_key, slot)
 
 
 def _cycle_keys(prog: _Program, cycle_key, name, first_slot=0):
@@ -291,8 +292,9 @@ def _cycle_keys(prog: _Program, cycle_key, name, first_slot=0):
 
 
 def _next_keys(lane):
-    """Split this lane's key into the next cycle's key, once per cycle."""
-    new = jax.random.split(lane.key)
+    """Split this lane's key into the next cycle's key, once per cycle (``jax.random.split``'s
+    bits, computed by :mod:`hrljax.keys`)."""
+    new = keys.split(lane.key)
     return lane._replace(key=new[0], keys=new[1])
 
 
